@@ -39,6 +39,7 @@ $(TOOLS)/grpc-health-probe:
 lint: setup tools
 	$(TOOLS)/buf lint
 	$(BIN)/ruff check .
+	$(BIN)/python scripts/lint_imports.py
 
 test: setup lint
 	$(BIN)/python -m pytest

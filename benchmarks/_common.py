@@ -30,7 +30,8 @@ ROOT = HERE.parent
 PYTHON = sys.executable
 
 # -- trivial models -----------------------------------------------------------------------------------------------
-from loom.adapters.function import func_model  # noqa: E402
+from loom.function import func_model  # noqa: E402
+from loom.services import supervisor  # noqa: E402
 
 
 def inc(x: float = 0.0) -> float:
@@ -115,16 +116,7 @@ class Children:
         return self.dir / f"{name}.port"
 
     def wait_port(self, port_file: Path, proc: subprocess.Popen, log: Path, timeout: float = 120.0) -> int:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if port_file.exists():
-                text = port_file.read_text().strip()
-                if text:
-                    return int(text.splitlines()[0])
-            if proc.poll() is not None:
-                raise RuntimeError(f"child exited {proc.returncode}:\n{log.read_text(errors='replace')[-3000:]}")
-            time.sleep(0.05)
-        raise RuntimeError(f"child did not serve within {timeout} s:\n{log.read_text(errors='replace')[-3000:]}")
+        return supervisor.Process(log.stem, proc, port_file, log).wait_serving(timeout)
 
     def echo(self, n: int = 1) -> list[int]:
         """Start ``n`` processes, each serving the floor's trivial servicer; their ports."""

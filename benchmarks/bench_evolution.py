@@ -116,7 +116,7 @@ def main() -> None:
 
 
 def _values_of_variant(evo, sid: str) -> dict:  # noqa: ANN001
-    from loom.values import from_proto
+    from loom.codec import from_proto
 
     phenotype = evo.express(sid, meshes=False).phenotypes[1]
     return {p.path: from_proto(p.value) for p in phenotype.values}

@@ -38,13 +38,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import grpc  # noqa: E402
 
 import _common as C  # noqa: E402
-from loom.client import GrpcModelClient, LocalModelClient, SolverClient  # noqa: E402
+from loom.client import GrpcModelClient, SolverClient  # noqa: E402
+from loom.evaluation import LocalModelClient  # noqa: E402
+from loom.events import Change, LoopIteration, ModelFinished  # noqa: E402
 from loom.journal import Journal  # noqa: E402
 from loom.project import bind, load_project  # noqa: E402
 from loom.services.model_host import instantiate  # noqa: E402
 from loom.solver import Engine  # noqa: E402
-from loom.v1 import solver_pb2 as spb  # noqa: E402
-from loom.values import to_proto  # noqa: E402
 
 HOP_GOAL = 1.3
 SCALE_GOAL = 2.0
@@ -254,8 +254,8 @@ def grpc_engine(kids: C.Children, hosts: dict[str, int], n: int, tag: str) -> En
     return engine
 
 
-def change(path: str, value: float) -> spb.Change:
-    return spb.Change(path=path, value=to_proto(value))
+def change(path: str, value: float) -> Change:
+    return Change(path, value)
 
 
 def inproc_engine_figures(kids: C.Children, hosts: dict[str, int], ns: list[int], rounds: int, k_prop: int,
@@ -392,7 +392,7 @@ def bench_scale(quick: bool, profile: bool) -> None:
 
     def journal_only(e: Engine, journal: Journal) -> None:  # the same revision's commit alone, in a side journal
         from loom.journal import ChangeEntry, ValueChangeEntry
-        from loom.model import ValueType
+        from loom import ValueType
         counter[0] += 1.0
         v = counter[0]
         journal.commit(changes=[ValueChangeEntry(target, v - 1, v, "", ValueType.REAL),
@@ -491,8 +491,8 @@ def bench_loops(quick: bool) -> list[dict]:
             t0 = time.perf_counter()
             engine.initial_solve(emit=events.append)
             seconds = time.perf_counter() - t0
-            its = [e.loop_iteration for e in events if e.WhichOneof("event") == "loop_iteration"]
-            evals = sum(1 for e in events if e.WhichOneof("event") == "model_finished")
+            its = [e for e in events if isinstance(e, LoopIteration)]
+            evals = sum(1 for e in events if isinstance(e, ModelFinished))
             errs = [(label, abs(got - want) / max(abs(want), 1.0)) for label, got, want in errors(engine.state)]
             results.append({"project": name, "aitken": aitken, "iterations": len(its), "evaluations": evals,
                             "final_residual": its[-1].residual if its else float("nan"),

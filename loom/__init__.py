@@ -11,6 +11,7 @@ from ._exceptions import (
     DeclarationError,
     DrivenValueError,
     ExpressionError,
+    InvalidReply,
     JournalError,
     LoomError,
     ModelError,
@@ -20,7 +21,9 @@ from ._exceptions import (
     ProjectError,
     ValidationError,
 )
-from .model import Blob, Causality, Interface, Model, ParameterSpec, ValueType
+from .function import func_model
+from .model import Model
+from .types import Blob, Causality, Interface, ParameterSpec, ValueType
 from .units import UnitError
 
 __all__ = [
@@ -32,6 +35,7 @@ __all__ = [
     "DeclarationError",
     "DrivenValueError",
     "ExpressionError",
+    "InvalidReply",
     "Interface",
     "JournalError",
     "LoomError",
@@ -45,4 +49,5 @@ __all__ = [
     "UnitError",
     "ValidationError",
     "ValueType",
+    "func_model",
 ]

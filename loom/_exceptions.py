@@ -12,6 +12,7 @@
     ├── JournalError        the journal cannot be used or cannot record (not a journal, disk full)
     └── ModelError          a model failed while evaluating
         ├── AnalysisError       the model cannot compute for these inputs (recoverable)
+        ├── InvalidReply        the model's host replied with what its interface does not declare
         ├── ModelUnavailable    the model's process is down or unreachable
         └── ModelTimeout        the model took longer than the solver's timeout
 
@@ -125,6 +126,13 @@ class AnalysisError(ModelError):
     """
 
     reason = "ANALYSIS_FAILED"
+
+
+class InvalidReply(ModelError):
+    """A model's host replied with outputs its interface does not declare: missing, unknown,
+    of the wrong type or shape, out of bounds, not finite.  A fault of the host, whoever wrote it."""
+
+    reason = "MODEL_REPLY_INVALID"
 
 
 class ModelUnavailable(ModelError):

@@ -31,6 +31,7 @@ _CODES: list[tuple[type[E.LoomError], grpc.StatusCode]] = [
     (E.DrivenValueError, grpc.StatusCode.FAILED_PRECONDITION),
     (E.JournalError, grpc.StatusCode.INTERNAL),
     (E.AnalysisError, grpc.StatusCode.FAILED_PRECONDITION),
+    (E.InvalidReply, grpc.StatusCode.INTERNAL),
     (E.ModelUnavailable, grpc.StatusCode.UNAVAILABLE),
     (E.ModelTimeout, grpc.StatusCode.DEADLINE_EXCEEDED),
     (E.ModelError, grpc.StatusCode.INTERNAL),

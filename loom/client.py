@@ -2,9 +2,10 @@
 
 Two seams, each with a gRPC implementation and an in-process one for tests:
 
-- :class:`ModelClient` — ``describe()`` and ``evaluate(inputs)`` on one model.
-  :class:`GrpcModelClient` calls a model service; :class:`LocalModelClient`
-  calls a :class:`loom.Model` instance directly through the same checks.
+- :class:`ModelClient` (the engine's port, in :mod:`loom.evaluation`) —
+  ``describe()`` and ``evaluate(inputs)`` on one model.
+  :class:`GrpcModelClient` calls a model service; ``LocalModelClient`` calls a
+  :class:`loom.Model` instance directly through the same checks.
 - :class:`SolverClient` — the project: describe, get, propagate, watch, log,
   diff, revert.  Values are Python values in each parameter's unit; a change
   may also be given with a unit as ``(4.5, "mm")`` or ``"4.5 mm"``.
@@ -14,7 +15,6 @@ Every gRPC error becomes a :class:`loom.LoomError` here (see :mod:`loom._status`
 
 from __future__ import annotations
 
-import abc
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -25,12 +25,15 @@ from typing import Any
 import grpc
 
 from . import codec
-from ._exceptions import LoomError, ModelError, ModelTimeout, ModelUnavailable
+from ._exceptions import LoomError, ModelTimeout, ModelUnavailable
 from ._status import to_exception
-from .model import Interface, Model, ValueType
+from .codec import from_proto, to_proto
+from .evaluation import ModelClient
+from .events import Committed, Event, Failed, LoopIteration, ModelFinished, ModelStarted, ValueChange
+from .paths import split_path
+from .types import Interface, ValueType
 from .units import UnitError, parse_quantity
 from .v1 import model_pb2, model_pb2_grpc, solver_pb2, solver_pb2_grpc
-from .values import from_proto, to_proto
 
 #: Seconds a call to the solver may take unless the caller says otherwise.
 DEFAULT_TIMEOUT = 120.0
@@ -52,48 +55,6 @@ def channel(address: str) -> grpc.Channel:
 
 
 # -- models ------------------------------------------------------------------------
-class ModelClient(abc.ABC):
-    """One model, wherever it runs."""
-
-    name: str
-
-    @abc.abstractmethod
-    def describe(self) -> Interface:
-        """The model's interface."""
-
-    @abc.abstractmethod
-    def evaluate(self, inputs: Mapping[str, Any], *, timeout: float | None = None,
-                 outputs: Sequence[str] = ()) -> dict[str, Any]:
-        """Outputs for ``inputs`` (each in its unit); raises a LoomError naming the model."""
-
-    def close(self) -> None:
-        """Release the connection, if any."""
-
-
-class LocalModelClient(ModelClient):
-    """A model instance in this process, behind the same checks as the model host."""
-
-    def __init__(self, model: Model, *, name: str = "") -> None:
-        self.model = model
-        self.name = name or model.interface.name
-
-    def describe(self) -> Interface:
-        return self.model.interface
-
-    def evaluate(self, inputs, *, timeout=None, outputs=()):  # noqa: ANN001
-        interface = self.model.interface
-        checked = codec.check_inputs(interface, inputs, who=self.name)
-        wanted = list(outputs)
-        codec.check_wanted(interface, wanted, who=self.name)
-        try:
-            result = self.model.evaluate_outputs(checked, wanted) if wanted else self.model.evaluate(checked)
-        except LoomError:
-            raise
-        except Exception as exc:
-            raise ModelError(self.name, f"evaluate() raised {type(exc).__name__}: {exc}") from exc
-        return codec.check_outputs(interface, result, who=self.name, wanted=wanted)
-
-
 class GrpcModelClient(ModelClient):
     """A model service at ``address``."""
 
@@ -110,7 +71,7 @@ class GrpcModelClient(ModelClient):
                 resp = self._stub.DescribeModel(model_pb2.DescribeModelRequest(), timeout=timeout)
             except grpc.RpcError as exc:
                 raise to_exception(exc, model=self.name) from exc
-            self._interface = codec.interface_from_proto(resp.interface)
+            self._interface = codec.interface_from_proto(resp.interface, who=self.name)
         return self._interface
 
     def evaluate(self, inputs, *, timeout=None, outputs=()):  # noqa: ANN001
@@ -121,7 +82,7 @@ class GrpcModelClient(ModelClient):
             resp = self._stub.EvaluateModel(request, timeout=timeout)
         except grpc.RpcError as exc:
             raise to_exception(exc, model=self.name) from exc
-        return {k: from_proto(v) for k, v in resp.outputs.items()}
+        return codec.decode_values(resp.outputs)
 
     def close(self) -> None:
         self._channel.close()
@@ -178,14 +139,6 @@ class ReplicatedModelClient(ModelClient):
 
 # -- the solver --------------------------------------------------------------------
 @dataclass(frozen=True)
-class ValueChange:
-    path: str
-    old: Any
-    new: Any
-    unit: str = ""
-
-
-@dataclass(frozen=True)
 class Revision:
     """A committed revision as the solver reports it."""
 
@@ -208,7 +161,7 @@ class PropagationResult:
     changes: list[ValueChange]
     seconds: float
     evaluated_models: list[str]
-    events: list[solver_pb2.PropagateResponse] = field(default_factory=list)
+    events: list[Event] = field(default_factory=list)
 
     def value(self, path: str) -> Any:
         """The new value of ``path`` if it changed; KeyError otherwise."""
@@ -240,7 +193,7 @@ class ProjectInfo:
 
     def find(self, path: str):  # noqa: ANN201
         """The spec of "model.parameter", or None if the project has no such parameter."""
-        model, _, param = path.partition(".")
+        model, param = split_path(path)
         interface = self.models.get(model)
         return interface[param] if interface is not None and param in interface else None
 
@@ -248,6 +201,28 @@ class ProjectInfo:
 def _change_from_proto(c: solver_pb2.ValueChange) -> ValueChange:
     old = from_proto(c.old_value) if c.HasField("old_value") else None
     return ValueChange(c.path, old, from_proto(c.new_value), c.unit)
+
+
+def event_from_proto(event: solver_pb2.PropagateResponse) -> Event:
+    """The plain event a wire event stands for (see :mod:`loom.events`)."""
+    kind = event.WhichOneof("event")
+    if kind == "model_started":
+        return ModelStarted(event.model_started.model, event.model_started.iteration)
+    if kind == "model_finished":
+        e = event.model_finished
+        return ModelFinished(e.model, e.seconds, e.iteration,
+                             tuple((p.path, from_proto(p.value), p.unit) for p in e.changed_outputs))
+    if kind == "loop_iteration":
+        e = event.loop_iteration
+        return LoopIteration(tuple(e.models), e.iteration, e.residual, e.relaxation)
+    if kind == "committed":
+        e = event.committed
+        return Committed(e.revision, e.dry_run, tuple(_change_from_proto(c) for c in e.changes), e.seconds,
+                         tuple(e.evaluated_models))
+    e = event.failed
+    error = LoomError(e.message, metadata=dict(e.metadata))
+    error.reason = e.reason or error.reason
+    return Failed(error)
 
 
 def _revision_from_proto(r: solver_pb2.RevisionInfo) -> Revision:
@@ -368,12 +343,13 @@ class SolverClient:
         message: str = "",
         dry_run: bool = False,
         base_revision: int | None = None,
-        on_event: Callable[[solver_pb2.PropagateResponse], None] | None = None,
+        on_event: Callable[[Event], None] | None = None,
         timeout: float | None = None,
         outputs: Sequence[str] = (),
     ) -> PropagationResult:
         """Propagate a change set; raises the LoomError of a failed propagation.
 
+        ``on_event`` is called with each event (:mod:`loom.events`) as it arrives.
         ``outputs`` (dry runs only) names the outputs needed: models compute just what
         they need, and the result holds only those.
         """
@@ -382,22 +358,22 @@ class SolverClient:
             message=message, summary_only=on_event is None, outputs=list(outputs))
         if base_revision is not None:
             request.base_revision = base_revision
-        events: list[solver_pb2.PropagateResponse] = []
+        events: list[Event] = []
         started = time.perf_counter()
         try:
-            for event in self._stub.Propagate(request, timeout=timeout or self.timeout):
+            for message_ in self._stub.Propagate(request, timeout=timeout or self.timeout):
+                event = event_from_proto(message_)
                 events.append(event)
                 if on_event is not None:
                     on_event(event)
         except grpc.RpcError as exc:
             raise to_exception(exc) from exc
         last = events[-1] if events else None
-        if last is None or last.WhichOneof("event") != "committed":
+        if not isinstance(last, Committed):
             raise LoomError("the solver ended the propagation without a result")
-        c = last.committed
         return PropagationResult(
-            revision=c.revision, dry_run=c.dry_run, changes=[_change_from_proto(x) for x in c.changes],
-            seconds=c.seconds or time.perf_counter() - started, evaluated_models=list(c.evaluated_models),
+            revision=last.revision, dry_run=last.dry_run, changes=list(last.changes),
+            seconds=last.seconds or time.perf_counter() - started, evaluated_models=list(last.evaluated_models),
             events=events)
 
     def revert(self, revision: int, *, author: str = "", base_revision: int | None = None) -> Revision | None:

@@ -1,19 +1,84 @@
-"""Interfaces and evaluations across the wire: the Python side of ``loom.v1``.
+"""The wire codec: Loom's Python values, specs and interfaces as ``loom.v1`` messages and back.
 
-Both ends of a model call use these functions, the model host to decode what it
-is sent and the clients to encode it, so a model behaves the same in-process and
-over gRPC.
+The value layer (:mod:`loom.types`, :mod:`loom.values`) knows nothing of
+protobuf; this module is where the two meet, used only by the clients
+(:mod:`loom.client`) and the services.  The engine never sees a message.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
-from ._exceptions import ModelError, ValidationError
-from .model import Causality, Interface, ParameterSpec, ValueType
+import numpy as np
+
+from ._exceptions import DeclarationError
+from .types import Blob, Causality, Interface, ParameterSpec, ValueType
 from .v1 import parameter_pb2 as pb
-from .values import check_value, from_proto, kind_of, normalize, to_proto
+
+_TYPE_OF_KIND = {
+    "real": ValueType.REAL, "integer": ValueType.INTEGER, "boolean": ValueType.BOOLEAN, "text": ValueType.TEXT,
+    "choice": ValueType.CHOICE, "array": ValueType.ARRAY, "blob": ValueType.BLOB,
+}
+
+_VALUE_TYPES = {int(t) for t in ValueType}
+_CAUSALITIES = {int(c) for c in Causality}
+
+
+def to_proto(value: Any, type: ValueType | None = None, *, blob_data: bool = True) -> pb.Value:
+    """A ``loom.v1.Value`` for a Python value; ``type`` tells text from choice."""
+    if type is ValueType.CHOICE:
+        return pb.Value(choice=value)
+    if isinstance(value, Blob):
+        return pb.Value(blob=pb.Blob(media_type=value.media_type, data=value.data if blob_data else b"",
+                                     sha256=value.sha256, size_bytes=value.size_bytes))
+    if isinstance(value, (bool, np.bool_)):
+        return pb.Value(boolean=bool(value))
+    if isinstance(value, (int, np.integer)) and type is not ValueType.REAL:
+        return pb.Value(integer=int(value))
+    if isinstance(value, str):
+        return pb.Value(text=value)
+    if isinstance(value, np.ndarray) or type is ValueType.ARRAY:
+        arr = np.asarray(value, dtype=float)
+        return pb.Value(array=pb.RealArray(shape=list(arr.shape), data=arr.ravel().tolist()))
+    return pb.Value(real=float(value))
+
+
+def from_proto(value: pb.Value) -> Any:
+    """The Python value of a ``loom.v1.Value``; None if no kind is set.
+
+    The Python type says which kind was sent (``str`` for text and choices), so
+    the value layer's checks work on the result alone.
+    """
+    kind = value.WhichOneof("kind")
+    if kind is None:
+        return None
+    if kind == "array":
+        shape = tuple(value.array.shape)
+        data = np.array(value.array.data, dtype=float)
+        if int(np.prod(shape)) != data.size:  # a foreign sender's mistake: keep it for the checks to name
+            return data
+        return data.reshape(shape)
+    if kind == "blob":
+        b = value.blob
+        return Blob(b.media_type, bytes(b.data), digest=b.sha256, size=b.size_bytes if b.sha256 else -1)
+    return getattr(value, kind)
+
+
+def kind_of(value: pb.Value) -> ValueType | None:
+    """The ValueType a wire value carries."""
+    kind = value.WhichOneof("kind")
+    return _TYPE_OF_KIND.get(kind) if kind else None
+
+
+def decode_values(values: Mapping[str, pb.Value]) -> dict[str, Any]:
+    """Wire values to Python values, by name; the value layer checks them against their specs."""
+    return {name: from_proto(v) for name, v in values.items()}
+
+
+def encode_values(interface: Interface, values: Mapping[str, Any], *, blob_data: bool = True) -> dict[str, pb.Value]:
+    return {name: to_proto(v, interface[name].type if name in interface else None, blob_data=blob_data)
+            for name, v in values.items()}
 
 
 def spec_to_proto(spec: ParameterSpec) -> pb.ParameterSpec:
@@ -30,7 +95,13 @@ def spec_to_proto(spec: ParameterSpec) -> pb.ParameterSpec:
     return msg
 
 
-def spec_from_proto(msg: pb.ParameterSpec) -> ParameterSpec:
+def spec_from_proto(msg: pb.ParameterSpec, *, who: str = "") -> ParameterSpec:
+    """The spec a message declares; DeclarationError naming the parameter if its type or causality is unset."""
+    where = f"{who}.{msg.name}" if who else msg.name
+    if msg.type not in _VALUE_TYPES:
+        raise DeclarationError(f"{where}: the interface declares no valid type ({msg.type})")
+    if msg.causality not in _CAUSALITIES:
+        raise DeclarationError(f"{where}: the interface declares neither input nor output ({msg.causality})")
     default = from_proto(msg.default) if msg.HasField("default") else None
     return ParameterSpec(
         name=msg.name, type=ValueType(msg.type), causality=Causality(msg.causality), unit=msg.unit,
@@ -49,99 +120,9 @@ def interface_to_proto(interface: Interface) -> pb.Interface:
     )
 
 
-def interface_from_proto(msg: pb.Interface) -> Interface:
+def interface_from_proto(msg: pb.Interface, *, who: str = "") -> Interface:
     return Interface(
         name=msg.name, version=msg.version, description=msg.description,
-        parameters=tuple(spec_from_proto(p) for p in msg.parameters),
+        parameters=tuple(spec_from_proto(p, who=who) for p in msg.parameters),
         dependencies={d.output: tuple(d.inputs) for d in msg.dependencies},
     )
-
-
-def check_inputs(interface: Interface, inputs: Mapping[str, Any], *, who: str) -> dict[str, Any]:
-    """Every input, normalized and checked; defaults fill the missing ones.
-
-    Raises ValidationError listing every bad entry (unknown names, outputs sent as
-    inputs, wrong types, bounds, choices, shapes).
-    """
-    problems: list[str] = []
-    out: dict[str, Any] = {}
-    for name, value in inputs.items():
-        if name not in interface:
-            problems.append(f"{who}.{name}: no such input")
-            continue
-        spec = interface[name]
-        if not spec.is_input:
-            problems.append(f"{who}.{name}: is an output, not an input")
-            continue
-        try:
-            v = normalize(spec, value)
-        except (TypeError, ValueError) as exc:
-            problems.append(f"{who}.{name}: {exc}")
-            continue
-        bad = check_value(spec, v, path=f"{who}.{name}")
-        problems.extend(bad)
-        out[name] = v
-    for spec in interface.inputs:
-        out.setdefault(spec.name, spec.default)
-    if problems:
-        raise ValidationError(problems)
-    return out
-
-
-def decode_values(interface: Interface, values: Mapping[str, pb.Value], *, who: str) -> dict[str, Any]:
-    """Wire values to Python, checking that each kind matches its spec's type."""
-    problems: list[str] = []
-    out: dict[str, Any] = {}
-    for name, value in values.items():
-        if name in interface:
-            spec = interface[name]
-            kind = kind_of(value)
-            if kind is not spec.type and not (spec.type is ValueType.REAL and kind is ValueType.INTEGER):
-                got = kind.name if kind else "no value"
-                problems.append(f"{who}.{name}: expected {spec.type.name}, got {got}")
-                continue
-        out[name] = from_proto(value)
-    if problems:
-        raise ValidationError(problems)
-    return out
-
-
-def encode_values(interface: Interface, values: Mapping[str, Any], *, blob_data: bool = True) -> dict[str, pb.Value]:
-    return {name: to_proto(v, interface[name].type if name in interface else None, blob_data=blob_data)
-            for name, v in values.items()}
-
-
-def check_wanted(interface: Interface, wanted: Sequence[str], *, who: str) -> None:
-    """ValidationError unless every name in ``wanted`` is an output."""
-    bad = [f"{who}.{name}: no such output" for name in wanted
-           if name not in interface or interface[name].is_input]
-    if bad:
-        raise ValidationError(bad)
-
-
-def check_outputs(interface: Interface, outputs: Mapping[str, Any], *, who: str,
-                  wanted: Sequence[str] = ()) -> dict[str, Any]:
-    """A model's result, normalized (and cut to ``wanted`` if given); ModelError if it is not what was declared."""
-    if not isinstance(outputs, Mapping):
-        raise ModelError(who, f"evaluate() returned {type(outputs).__name__}, not a dict of outputs")
-    declared = {o.name for o in interface.outputs}
-    unknown = sorted(set(outputs) - declared)
-    missing = sorted((set(wanted) if wanted else declared) - set(outputs))
-    if unknown or missing:
-        parts = []
-        if missing:
-            parts.append(f"missing {', '.join(missing)}")
-        if unknown:
-            parts.append(f"undeclared {', '.join(unknown)}")
-        raise ModelError(who, f"evaluate() returned the wrong outputs: {'; '.join(parts)}")
-    result: dict[str, Any] = {}
-    keep = set(wanted) if wanted else declared
-    for name, value in outputs.items():
-        if name not in keep:
-            continue
-        spec = interface[name]
-        try:
-            result[name] = normalize(spec, value)
-        except (TypeError, ValueError) as exc:
-            raise ModelError(who, f"output {name}: {exc}") from exc
-    return result

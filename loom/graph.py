@@ -24,7 +24,7 @@ from typing import Any
 import networkx as nx
 
 from ._exceptions import NotFoundError
-from .model import Causality, Interface
+from .types import Causality, Interface
 
 Unit = tuple[str, ...]
 

@@ -41,9 +41,10 @@ from types import TracebackType
 from typing import Any
 
 from ._exceptions import ConflictError, JournalError, NotFoundError, ValidationError
-from .model import Blob, ValueType
+from .types import Blob, ValueType
 from .v1 import parameter_pb2 as pb
-from .values import from_proto, kind_of, same, to_proto
+from .codec import from_proto, kind_of, to_proto
+from .values import same
 
 #: The schema this module writes, kept in ``PRAGMA user_version``.
 SCHEMA_VERSION = 1

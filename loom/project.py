@@ -40,12 +40,13 @@ import yaml
 import yaml.nodes
 
 from . import expr as _expr
-from ._exceptions import ExpressionError, NotFoundError, ProjectError
+from ._exceptions import ExpressionError, NotFoundError, ProjectError, ValidationError
 from ._yaml import YamlReader, read_text
 from ._yaml import hint as _hint
 from ._yaml import line as _line
 from .graph import ModelGraph
-from .model import Interface, ParameterSpec, ValueType
+from .paths import is_path, parse_path, split_path
+from .types import Interface, ParameterSpec, ValueType
 from .units import Conversion, UnitError, conversion, dimensionality, format_unit, parse_quantity, parse_unit, registry
 
 #: Loop convergence: the relative residual below which a loop has converged.
@@ -156,13 +157,6 @@ def load_project(path: str | Path) -> Project:
     return _Loader(str(path), Path(path).resolve()).load(read_text(path, "project file"))
 
 
-def _split_path(path: str) -> tuple[str, str] | None:
-    model, dot, param = path.partition(".")
-    if dot and model.isidentifier() and param.isidentifier():
-        return model, param
-    return None
-
-
 class _Loader(YamlReader):
     """Phase 1, over the composed YAML node tree (which keeps line numbers)."""
 
@@ -268,7 +262,7 @@ class _Loader(YamlReader):
         target, op, rest = match["target"], match["op"], match["rest"].strip()
         self.check_path(node, target, models, "the target")
         if op == "<-":
-            if _split_path(rest) is None:
+            if not is_path(rest):
                 raise self.error(node, f"{target} <- {rest}: the source of a plain connection is model.param; "
                                        f'for an expression write "{target} = {rest}"')
             self.check_path(node, rest, models, "the source")
@@ -285,11 +279,12 @@ class _Loader(YamlReader):
         return ConnectionDecl(target, expression.references, expression.text, _line(node))
 
     def check_path(self, node: yaml.nodes.Node, path: str, models: Mapping[str, ModelDecl], role: str) -> None:
-        split = _split_path(path)
-        if split is None:
-            raise self.error(node, f"{role} {path!r} is not of the form model.param")
-        if split[0] not in models:
-            raise self.error(node, f"{path}: unknown model {split[0]}{_hint(split[0], models)}")
+        try:
+            model = parse_path(path).model
+        except ValidationError:
+            raise self.error(node, f"{role} {path!r} is not of the form model.param") from None
+        if model not in models:
+            raise self.error(node, f"{path}: unknown model {model}{_hint(model, models)}")
 
     # -- solver settings --------------------------------------------------------------------------------------------
     def solver(self, node: yaml.nodes.Node) -> tuple[SolverSettings, str]:
@@ -440,7 +435,7 @@ class BoundProject:
 
     def spec(self, path: str) -> ParameterSpec:
         """The spec of "model.param"; NotFoundError("unknown parameter ...") if there is none."""
-        model, _, param = path.partition(".")
+        model, param = split_path(path)
         interface = self.interfaces.get(model)
         if interface is None:
             raise NotFoundError(f"unknown parameter {path}: no model {model}{_hint(model, self.interfaces)}")
@@ -448,6 +443,11 @@ class BoundProject:
             names = [p.name for p in interface.parameters]
             raise NotFoundError(f"unknown parameter {path}{_hint(param, names)}")
         return interface[param]
+
+    def has(self, path: str) -> bool:
+        """Whether the project has a parameter at ``path``."""
+        model, param = split_path(path)
+        return model in self.interfaces and param in self.interfaces[model]
 
 
 def bind(project: Project, interfaces: Mapping[str, Interface]) -> BoundProject:
@@ -481,7 +481,7 @@ class _Binder:
         return ProjectError(self.file, decl.line, what)
 
     def lookup(self, decl: ConnectionDecl, path: str) -> ParameterSpec:
-        model, _, param = path.partition(".")
+        model, param = split_path(path)
         interface = self.interfaces[model]
         if param not in interface:
             names = [p.name for p in interface.parameters]
@@ -491,12 +491,12 @@ class _Binder:
     def connection(self, decl: ConnectionDecl) -> BoundConnection:
         target = self.lookup(decl, decl.target)
         if not target.is_input:
-            raise self.error(decl, f"{decl.target} is an output of {decl.target.partition('.')[0]}; "
+            raise self.error(decl, f"{decl.target} is an output of {split_path(decl.target).model}; "
                                    "a connection drives an input")
         sources = [self.lookup(decl, s) for s in decl.sources]
         for path, spec in zip(decl.sources, sources):
             if spec.is_input:
-                raise self.error(decl, f"{path} is an input of {path.partition('.')[0]}; "
+                raise self.error(decl, f"{path} is an input of {split_path(path).model}; "
                                        "a connection reads an output")
         if decl.expression_text is None:
             return self.plain(decl, sources[0], target)

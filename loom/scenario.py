@@ -33,7 +33,7 @@ import yaml
 
 from ._exceptions import LoomError, ProjectError
 from ._yaml import line as _line
-from .model import Blob, ParameterSpec, ValueType
+from .types import Blob, ParameterSpec, ValueType
 from .units import UnitError, conversion, parse_quantity
 from .values import describe, same
 

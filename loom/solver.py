@@ -33,47 +33,31 @@ import time
 from collections import ChainMap
 from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ._exceptions import (ConflictError, ConvergenceError, DrivenValueError, JournalError, LoomError, ModelError,
                           NotFoundError, ValidationError)
-from .client import ModelClient
+from .evaluation import ModelClient, check_reply
+from .events import (Change, Committed, Event, Failed, LoopIteration, ModelFinished, ModelStarted, Outcome,
+                     ValueChange)
 from .journal import ChangeEntry, Journal, ValueChangeEntry
-from .model import ParameterSpec, ValueType
+from .paths import split_path as _split
 from .project import BoundProject
-from .units import UnitError, conversion
-from .v1 import solver_pb2 as spb
-from .values import check_value, kind_of, normalize, same, to_proto, from_proto
+from .types import ParameterSpec, ValueType
+from .units import UnitError, conversion, parse_quantity
+from .values import accepts, check_value, kind_word, normalize, same, type_of
 
 log = logging.getLogger("loom.solver")
 
 #: Smallest Aitken relaxation factor used (the largest is the project's max_relaxation).
 MIN_RELAXATION = 0.05
-Emit = Callable[[spb.PropagateResponse], None]
+Emit = Callable[[Event], None]
 
 
-def _noop(_event: spb.PropagateResponse) -> None:
+def _noop(_event: Event) -> None:
     return None
-
-
-@dataclass(frozen=True)
-class Outcome:
-    """The result of a propagation."""
-
-    revision: int
-    dry_run: bool
-    changes: list[tuple[str, Any, Any]]  # (path, old, new), sorted by path
-    seconds: float
-    evaluated: list[str]
-    timings: dict[str, tuple[float, int]]
-
-
-def _split(path: str) -> tuple[str, str]:
-    model, _, param = path.partition(".")
-    return model, param
 
 
 class Engine:
@@ -111,6 +95,11 @@ class Engine:
     def head(self) -> int:
         """The newest committed revision."""
         return self._current[0]
+
+    @property
+    def loops(self) -> list[tuple[str, ...]]:
+        """The coupled loops, each in the order a sweep evaluates its models."""
+        return list(self._loops)
 
     @property
     def state(self) -> Mapping[str, Any]:
@@ -170,10 +159,11 @@ class Engine:
             revision = head
         return revision, {p: state[p] for p in wanted if p in state}
 
-    def diff(self, a: int, b: int) -> list[tuple[str, Any, Any]]:
-        """(path, value at a, value at b) for every path whose value differs, sorted; 0 is the defaults."""
+    def diff(self, a: int, b: int) -> list[ValueChange]:
+        """Every value that differs between revisions ``a`` and ``b``, sorted by path; 0 is the defaults."""
         old, new = self.state_at(a), self.state_at(b)
-        return [(p, old.get(p), new[p]) for p in sorted(new) if p not in old or not same(old[p], new[p])]
+        return [ValueChange(p, old.get(p), new[p], self._unit(p)) for p in sorted(new)
+                if p not in old or not same(old[p], new[p])]
 
     def _resolve_paths(self, paths: Iterable[str]) -> list[str]:
         paths = list(paths)
@@ -201,8 +191,13 @@ class Engine:
         return f"{path}: model {model} has no parameter {param!r}"
 
     # -- validation --------------------------------------------------------------
-    def validate(self, changes: Iterable[spb.Change]) -> dict[str, Any]:
-        """The change set as {path: value in the parameter's unit}; raises naming every bad entry."""
+    def validate(self, changes: Iterable[Change] | Mapping[str, Any]) -> dict[str, Any]:
+        """The change set as {path: value in the parameter's unit}; raises naming every bad entry.
+
+        A mapping is {path: value in the parameter's own unit}.
+        """
+        if isinstance(changes, Mapping):
+            changes = [Change(p, v) for p, v in changes.items()]
         unknown: list[str] = []
         problems: list[str] = []
         result: dict[str, Any] = {}
@@ -244,17 +239,22 @@ class Engine:
         return result
 
     @staticmethod
-    def _convert(path: str, spec: ParameterSpec, change: spb.Change) -> tuple[str, Any]:
-        kind = kind_of(change.value)
-        if kind is None:
+    def _convert(path: str, spec: ParameterSpec, change: Change) -> tuple[str, Any]:
+        if change.value is None:
             return f"{path}: no value given", None
+        kind = type_of(change.value)
+        if kind is ValueType.TEXT and spec.type in (ValueType.REAL, ValueType.INTEGER) and not change.unit:
+            try:  # "4.5 mm" sent as text: a number with its unit
+                magnitude, unit = parse_quantity(change.value)
+                change, kind = Change(path, magnitude, unit), ValueType.REAL
+            except UnitError as exc:
+                if exc.message.startswith("unknown unit"):  # "3 mmm": the number is fine, the unit is not
+                    return f"{path}: {exc.message}", None
+        if not accepts(spec, kind):
+            got = kind_word(kind) if kind is not None else type(change.value).__name__
+            return f"{path}: expected {kind_word(spec.type)}, got {got}", None
         numeric = {ValueType.REAL, ValueType.INTEGER}
-        compatible = kind is spec.type or (spec.type is ValueType.REAL and kind is ValueType.INTEGER) or (
-            spec.type is ValueType.INTEGER and kind is ValueType.REAL) or (
-            spec.type is ValueType.CHOICE and kind is ValueType.TEXT)
-        if not compatible:
-            return f"{path}: expected {spec.type.name.lower()}, got {kind.name.lower()}", None
-        raw = from_proto(change.value)
+        raw = change.value
         if change.unit and (spec.type in numeric or spec.type is ValueType.ARRAY):
             try:
                 raw = conversion(change.unit, spec.unit).apply(np.asarray(raw, dtype=float))
@@ -272,7 +272,7 @@ class Engine:
             return f"{path}: {exc}", None
 
     # -- propagation -------------------------------------------------------------
-    def propagate(self, changes: Iterable[spb.Change], *, dry_run: bool = False, base_revision: int | None = None,
+    def propagate(self, changes: Iterable[Change] | Mapping[str, Any], *, dry_run: bool = False, base_revision: int | None = None,
                   author: str = "", message: str = "", emit: Emit = _noop, outputs: Iterable[str] = ()) -> Outcome:
         """Validate and propagate a change set; see the module docstring.
 
@@ -288,6 +288,21 @@ class Engine:
         """Propagate already validated values ({free input path: value in its unit})."""
         return self._run(dict(values), seeds=list(values), force=set(), dry_run=dry_run,
                          base_revision=base_revision, author=author, message=message, emit=emit)
+
+    def revert(self, revision: int, *, author: str = "", base_revision: int | None = None,
+               emit: Emit = _noop) -> Outcome:
+        """Set every free input back to its value at ``revision`` (0: the defaults) by one propagation.
+
+        The models may have tightened their specs since: a past value they refuse
+        now fails the revert whole (ValidationError naming each), and nothing changes.
+        """
+        past = self.state_at(revision)
+        target = {p: past[p] for p in self.project.free_inputs if p in past}
+        problems = [problem for p, v in target.items() for problem in check_value(self.spec(p), v, path=p)]
+        if problems:
+            raise ValidationError([f"cannot revert to revision {revision}: {p}" for p in problems])
+        return self.apply(target, author=author, message=f"revert to revision {revision}",
+                          base_revision=base_revision, emit=emit)
 
     def needed(self, outputs: Iterable[str], *, dry_run: bool) -> dict[str, frozenset[str] | None] | None:
         """{model: the outputs it must compute (None: all)} for ``outputs``; None when every output is needed.
@@ -400,10 +415,10 @@ class Engine:
                 self._current = (revision, {**state, **run.overlay})
                 self._changed.notify_all()
         seconds = time.perf_counter() - started
-        emit(spb.PropagateResponse(committed=spb.Committed(
-            revision=revision, dry_run=dry_run, seconds=seconds, evaluated_models=run.evaluated,
-            changes=[self.value_change(p, old, new) for p, old, new in changes])))
-        return Outcome(revision, dry_run, changes, seconds, run.evaluated, dict(run.timings))
+        result = [ValueChange(p, old, new, self._unit(p)) for p, old, new in changes]
+        emit(Committed(revision=revision, dry_run=dry_run, changes=tuple(result), seconds=seconds,
+                       evaluated_models=tuple(run.evaluated)))
+        return Outcome(revision, dry_run, result, seconds, list(run.evaluated), dict(run.timings), message)
 
     #: How many distinct plans are remembered; change sets usually touch the same few inputs.
     PLAN_MEMO = 256
@@ -443,12 +458,9 @@ class Engine:
         model, param = _split(path)
         return self.project.interfaces[model][param].type
 
-    def value_change(self, path: str, old: Any, new: Any) -> spb.ValueChange:
-        t = self._type(path)
-        msg = spb.ValueChange(path=path, new_value=to_proto(new, t, blob_data=False), unit=self._unit(path))
-        if old is not None:
-            msg.old_value.CopyFrom(to_proto(old, t, blob_data=False))
-        return msg
+    def spec(self, path: str) -> ParameterSpec:
+        """The spec of a "model.parameter" path; NotFoundError if the project has none."""
+        return self.project.spec(path)
 
     # -- watching ----------------------------------------------------------------
     def wait_for_revision(self, after: int, timeout: float) -> int:
@@ -466,12 +478,8 @@ class Engine:
             self.journal.close()
 
 
-def _failed(exc: LoomError) -> spb.PropagateResponse:
-    from ._status import code_of
-
-    return spb.PropagateResponse(failed=spb.Failed(
-        code=code_of(exc).value[0], message=exc.message, reason=exc.reason,
-        model=getattr(exc, "model", ""), metadata=exc.metadata))
+def _failed(exc: LoomError) -> Failed:
+    return Failed(exc)
 
 
 class _Run:
@@ -526,16 +534,18 @@ class _Run:
         inputs = {s.name: self.view[f"{model}.{s.name}"] for s in interface.inputs}
         with self._lock:
             self.dirty.discard(model)
-        self.emit(spb.PropagateResponse(model_started=spb.ModelStarted(model=model, iteration=iteration)))
+        self.emit(ModelStarted(model, iteration))
         t0 = time.perf_counter()
         asked = self.wanted.get(model) if self.wanted is not None else None
         try:
-            outputs = engine.clients[model].evaluate(inputs, timeout=engine.settings.model_timeout,
-                                                     outputs=sorted(asked) if asked else ())
+            reply = engine.clients[model].evaluate(inputs, timeout=engine.settings.model_timeout,
+                                                   outputs=sorted(asked) if asked else ())
         except ModelError:
             raise
         except LoomError as exc:  # e.g. the host rejected inputs: still this model's failure
             raise ModelError(model, exc.message, metadata=exc.metadata) from exc
+        # Whoever wrote the host, its reply is checked against the interface the project bound.
+        outputs = check_reply(interface, reply, who=model, wanted=asked or ())
         seconds = time.perf_counter() - t0
         changed: list[str] = []
         with self._lock:
@@ -553,11 +563,8 @@ class _Run:
             spent, count = self.timings.get(model, (0.0, 0))
             self.timings[model] = (spent + seconds, count + 1)
             self.evaluated.append(model)
-        self.emit(spb.PropagateResponse(model_finished=spb.ModelFinished(
-            model=model, seconds=seconds, iteration=iteration,
-            changed_outputs=[spb.ParameterValue(path=f"{model}.{n}", unit=interface[n].unit,
-                                                value=to_proto(outputs[n], interface[n].type, blob_data=False))
-                             for n in changed])))
+        self.emit(ModelFinished(model, seconds, iteration,
+                                tuple((f"{model}.{n}", outputs[n], interface[n].unit) for n in changed)))
 
     def _coupled(self, models: tuple[str, ...]) -> list[str]:
         members = set(models)
@@ -617,13 +624,13 @@ class _Run:
                 if omega != 1.0 and residual >= settings.tolerance:
                     x_new = x_prev + omega * r
                     self._write_vector(numbers, x_new)
-            self.emit(spb.PropagateResponse(loop_iteration=spb.LoopIteration(
-                models=list(models), iteration=iteration, residual=residual, relaxation=omega)))
+            self.emit(LoopIteration(tuple(models), iteration, residual, omega))
             if residual < settings.tolerance or not any(m in self.dirty for m in models):
                 return
             x_prev = x_new
         raise ConvergenceError(
             f"loop {' -> '.join(models)}: did not converge in {settings.max_iterations} iterations "
-            f"(residual {residual:.3g}, tolerance {settings.tolerance:g})",
+            f"(residual {residual:.3g}, tolerance {settings.tolerance:g}); raise solver.max_iterations"
+            + ("" if settings.aitken else " or set solver.aitken: true") + " in the project file",
             metadata={"models": ",".join(models), "iterations": str(settings.max_iterations),
                       "residual": f"{residual:.6g}", "tolerance": f"{settings.tolerance:g}"})

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import math
+import re
 from dataclasses import dataclass
 
 import pint
@@ -102,9 +103,19 @@ def compatible(a: str, b: str) -> bool:
     return True
 
 
+_NUMBER = re.compile(r"\s*[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?\s*")
+
+
 def parse_quantity(text: str) -> tuple[float, str]:
-    """Split "4.5 mm" into (4.5, "mm"); a bare number has unit "". UnitError if malformed."""
+    """Split "4.5 mm" into (4.5, "mm"); a bare number has unit "".
+
+    UnitError if malformed: "unknown unit 'mmm'" when a number is followed by
+    something that is not a unit, "cannot read ... as a quantity" otherwise.
+    """
     text = text.strip()
+    number = _NUMBER.match(text)
+    if number and number.end() < len(text) and not text[number.end():].startswith(("*", "/", "e", "E")):
+        parse_unit(text[number.end():])  # names the unit that is wrong
     try:
         q = registry.Quantity(text)
     except Exception as exc:  # pint raises a zoo of types for malformed text

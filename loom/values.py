@@ -1,9 +1,13 @@
-"""Values: checking them against a spec, and carrying them over the wire.
+"""Values: the Python form of every parameter value, and checking it against a spec.
 
-Python side: ``float``, ``int``, ``bool``, ``str``, ``numpy.ndarray``, :class:`Blob`.
-Wire side: ``loom.v1.Value``.  Problems are returned as lines that start with the
-parameter's path and say what is wrong in the parameter's unit, e.g.
-``"glass.thickness: 20 mm is above the maximum 12 mm"``.
+A value is ``float``, ``int``, ``bool``, ``str`` (text and choices), a
+``numpy.ndarray`` (arrays) or a :class:`Blob`, always in its parameter's unit.
+Which given type a parameter of each type accepts is one table,
+:data:`ACCEPTS`, used alike for change sets, model inputs and model replies.
+Problems are returned as lines that start with the parameter's path and say
+what is wrong in the parameter's unit, e.g.
+``"glass.thickness: 20 mm is above the maximum 12 mm"``.  No protobuf here:
+:mod:`loom.codec` carries values over the wire.
 """
 
 from __future__ import annotations
@@ -13,9 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from .model import Blob, ParameterSpec, ValueType
+from .types import Blob, ParameterSpec, ValueType
 from .units import format_unit
-from .v1 import parameter_pb2 as pb
 
 _KIND = {
     ValueType.REAL: "real",
@@ -34,47 +37,79 @@ def _fmt(x: float, unit: str) -> str:
     return f"{x:g} {u}" if u else f"{x:g}"
 
 
-def normalize(spec: ParameterSpec, value: Any) -> Any:
-    """``value`` as the Python type of ``spec``; TypeError or ValueError if it cannot be."""
+#: For each parameter type, the types of value it accepts.  An integer is a real
+#: number; a real is an integer when it is whole (``normalize`` checks); a
+#: choice is given as its name's text.
+ACCEPTS: dict[ValueType, frozenset[ValueType]] = {
+    ValueType.REAL: frozenset({ValueType.REAL, ValueType.INTEGER}),
+    ValueType.INTEGER: frozenset({ValueType.INTEGER, ValueType.REAL}),
+    ValueType.BOOLEAN: frozenset({ValueType.BOOLEAN}),
+    ValueType.TEXT: frozenset({ValueType.TEXT}),
+    ValueType.CHOICE: frozenset({ValueType.CHOICE, ValueType.TEXT}),
+    ValueType.ARRAY: frozenset({ValueType.ARRAY}),
+    ValueType.BLOB: frozenset({ValueType.BLOB}),
+}
+
+
+def kind_word(t: ValueType | None) -> str:
+    """``real``, ``integer`` ... as messages say it; ``no value`` for None."""
+    return _KIND[t] if t is not None else "no value"
+
+
+def type_of(value: Any) -> ValueType | None:
+    """The type a Python value is of (text for any ``str``); None for what no parameter takes."""
+    if isinstance(value, (bool, np.bool_)):
+        return ValueType.BOOLEAN
+    if isinstance(value, (int, np.integer)):
+        return ValueType.INTEGER
+    if isinstance(value, (float, np.floating)):
+        return ValueType.REAL
+    if isinstance(value, str):
+        return ValueType.TEXT
+    if isinstance(value, (Blob, bytes, bytearray)):
+        return ValueType.BLOB
+    if isinstance(value, np.ndarray):
+        return ValueType.REAL if value.ndim == 0 and value.dtype.kind in "fiu" else ValueType.ARRAY
+    if isinstance(value, (list, tuple)):
+        return ValueType.ARRAY
+    return None
+
+
+def accepts(spec: ParameterSpec, given: ValueType | None) -> bool:
+    """Whether a parameter of ``spec``'s type takes a value of type ``given``."""
+    return given is not None and given in ACCEPTS[spec.type]
+
+
+def normalize(spec: ParameterSpec, value: Any, given: ValueType | None = None) -> Any:
+    """``value`` as the Python type of ``spec``; TypeError or ValueError if it cannot be.
+
+    ``given`` is the type the value was sent as, when the sender said (the wire
+    does); otherwise it is read off the Python value.
+    """
     t = spec.type
+    given = type_of(value) if given is None else given
+    if not accepts(spec, given):
+        got = kind_word(given) if given is not None else type(value).__name__
+        raise TypeError(f"expected {_KIND[t]}, got {got}")
     if t is ValueType.REAL:
-        if isinstance(value, (bool, str, bytes)) or value is None:
-            raise TypeError(f"expected a real number, got {type(value).__name__}")
-        arr = np.asarray(value)
-        if arr.ndim != 0:
-            raise TypeError("expected a real number, got an array")
-        return float(arr)
+        return float(value)
     if t is ValueType.INTEGER:
-        if isinstance(value, (bool, str, bytes)) or value is None:
-            raise TypeError(f"expected an integer, got {type(value).__name__}")
         f = float(value)
         if not f.is_integer():
             raise ValueError(f"expected an integer, got {value!r}")
         return int(f)
     if t is ValueType.BOOLEAN:
-        if isinstance(value, (bool, np.bool_)):
-            return bool(value)
-        if isinstance(value, (int, np.integer)) and value in (0, 1):
-            return bool(value)
-        if isinstance(value, str) and value.lower() in ("true", "false"):
-            return value.lower() == "true"
-        raise TypeError(f"expected a boolean, got {value!r}")
+        return bool(value)
     if t in (ValueType.TEXT, ValueType.CHOICE):
-        if not isinstance(value, str):
-            raise TypeError(f"expected text, got {type(value).__name__}")
-        return value
+        return str(value)
     if t is ValueType.ARRAY:
-        if isinstance(value, (str, bytes, Blob)):
-            raise TypeError(f"expected an array, got {type(value).__name__}")
-        arr = np.array(value, dtype=float)
-        return arr
-    if t is ValueType.BLOB:
-        if isinstance(value, Blob):
-            return value
-        if isinstance(value, (bytes, bytearray)):
-            return Blob(spec.media_type or "application/octet-stream", bytes(value))
-        raise TypeError(f"expected a blob, got {type(value).__name__}")
-    raise TypeError(f"unknown type {t!r}")
+        try:
+            return np.array(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"expected an array of numbers ({exc})") from None
+    if isinstance(value, Blob):
+        return value
+    return Blob(spec.media_type or "application/octet-stream", bytes(value))
 
 
 def check_value(spec: ParameterSpec, value: Any, *, path: str) -> list[str]:
@@ -121,45 +156,6 @@ def same(a: Any, b: Any) -> bool:
     if type(a) is not type(b):
         return False
     return bool(a == b)
-
-
-def to_proto(value: Any, type: ValueType | None = None, *, blob_data: bool = True) -> pb.Value:
-    """A ``loom.v1.Value`` for a Python value; ``type`` tells text from choice."""
-    if type is ValueType.CHOICE:
-        return pb.Value(choice=value)
-    if isinstance(value, Blob):
-        return pb.Value(blob=pb.Blob(media_type=value.media_type, data=value.data if blob_data else b"",
-                                     sha256=value.sha256, size_bytes=value.size_bytes))
-    if isinstance(value, (bool, np.bool_)):
-        return pb.Value(boolean=bool(value))
-    if isinstance(value, (int, np.integer)) and type is not ValueType.REAL:
-        return pb.Value(integer=int(value))
-    if isinstance(value, str):
-        return pb.Value(text=value)
-    if isinstance(value, np.ndarray) or type is ValueType.ARRAY:
-        arr = np.asarray(value, dtype=float)
-        return pb.Value(array=pb.RealArray(shape=list(arr.shape), data=arr.ravel().tolist()))
-    return pb.Value(real=float(value))
-
-
-def from_proto(value: pb.Value) -> Any:
-    """The Python value of a ``loom.v1.Value``; None if no kind is set."""
-    kind = value.WhichOneof("kind")
-    if kind is None:
-        return None
-    if kind == "array":
-        shape = tuple(value.array.shape)
-        return np.array(value.array.data, dtype=float).reshape(shape)
-    if kind == "blob":
-        b = value.blob
-        return Blob(b.media_type, bytes(b.data), digest=b.sha256, size=b.size_bytes if b.sha256 else -1)
-    return getattr(value, kind)
-
-
-def kind_of(value: pb.Value) -> ValueType | None:
-    """The ValueType a wire value carries."""
-    kind = value.WhichOneof("kind")
-    return _TYPE_OF_KIND.get(kind) if kind else None
 
 
 def describe(value: Any, unit: str = "") -> str:

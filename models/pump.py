@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 
 from loom import AnalysisError
-from loom.adapters.function import func_model
+from loom.function import func_model
 
 FT = 0.3048  # m per ft
 LPM_PER_M3H = 1000.0 / 60.0

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 
-from loom.adapters.function import func_model
+from loom.function import func_model
 
 #: The published coupled solution at z = (5, 2), x = 1.
 SOLUTION = {"y1": 25.58830237, "y2": 12.05848815}

@@ -26,8 +26,9 @@ from collections.abc import Sequence
 from loom._exceptions import LoomError
 from loom.project import load_project
 
-#: Seconds a child gets to come up (write its port file).
-START_TIMEOUT = 120.0
+from . import supervisor
+
+START_TIMEOUT = supervisor.START_TIMEOUT
 #: Seconds between checks of the children.
 POLL_SECONDS = 0.2
 #: Restarts of one child within RESTART_WINDOW before the launcher gives up on it.
@@ -70,35 +71,20 @@ class Launcher:
         (run_dir / "logs").mkdir(parents=True, exist_ok=True)
         (run_dir / "ports").mkdir(parents=True, exist_ok=True)
 
-    def _spawn(self, child: Child) -> Path:
-        """Start ``child``; returns its port file, which appears once it serves."""
-        port_file = self.run_dir / "ports" / f"{child.name}.port"
-        port_file.unlink(missing_ok=True)
-        argv = [*child.argv, "--port", str(child.port), "--port-file", str(port_file)]
-        child.log = str(self.run_dir / "logs" / f"{child.name}.log")
-        with open(child.log, "ab") as log:
-            proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        self.procs[child.name] = proc
-        child.pid = proc.pid
-        return port_file
+    def _spawn(self, child: Child) -> supervisor.Process:
+        """Start ``child`` on its port (0 the first time: any); it serves once its port file appears."""
+        process = supervisor.start(child.name, child.argv, port=child.port,
+                                   port_file=self.run_dir / "ports" / f"{child.name}.port",
+                                   log=self.run_dir / "logs" / f"{child.name}.log")
+        child.log = str(process.log)
+        child.pid = process.pid
+        self.procs[child.name] = process.proc
+        return process
 
-    def _await(self, children: list[tuple[Child, Path]]) -> None:
+    def _await(self, started: list[tuple[Child, supervisor.Process]]) -> None:
         """Wait until every child serves; LoomError naming the first that exits or hangs."""
-        deadline = time.monotonic() + START_TIMEOUT
-        for child, port_file in children:
-            proc = self.procs[child.name]
-            while not port_file.exists():
-                if self.stopping.is_set():
-                    raise LoomError(f"{child.name}: stopped while starting")
-                if proc.poll() is not None:
-                    raise LoomError(f"{child.name} exited with code {proc.returncode} while starting; "
-                                    f"see {child.log}: {_tail(child.log)}")
-                if time.monotonic() > deadline:
-                    proc.kill()
-                    raise LoomError(f"{child.name} did not start within {START_TIMEOUT:g} s; see {child.log}")
-                time.sleep(0.05)
-            child.port = int(port_file.read_text().strip())
+        for child, process in started:
+            child.port = process.wait_serving(START_TIMEOUT, stopping=self.stopping)
 
     def start(self) -> None:
         py = sys.executable
@@ -163,24 +149,7 @@ class Launcher:
 
     @staticmethod
     def _terminate(procs: list[subprocess.Popen]) -> None:
-        for proc in procs:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + GRACE + 2
-        for proc in procs:
-            try:
-                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-
-
-def _tail(path: str, lines: int = 3) -> str:
-    try:
-        text = Path(path).read_text(errors="replace").strip().splitlines()
-    except OSError:
-        return ""
-    return " | ".join(text[-lines:])
+        supervisor.stop_processes(procs, GRACE + 2)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

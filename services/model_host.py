@@ -21,12 +21,11 @@ from typing import Any
 
 import grpc
 
-from loom import codec
+from loom import AnalysisError, Model, codec, evaluation
 from loom._exceptions import DeclarationError, LoomError, ModelError
-from loom._status import abort
-from loom.model import Model
 from loom.v1 import model_pb2, model_pb2_grpc
 
+from ._rpc import rpc
 from ._server import add_common_flags, configure_logging, create_server, env_default, serve_until_signalled
 
 log = logging.getLogger("loom.model_host")
@@ -69,34 +68,26 @@ class ModelServicer(model_pb2_grpc.ModelServiceServicer):
         self.name = name or model.interface.name
         self._interface_pb = codec.interface_to_proto(model.interface)
 
+    @rpc
     def DescribeModel(self, request, context):  # noqa: N802, ANN001
         return model_pb2.DescribeModelResponse(interface=self._interface_pb)
 
+    @rpc
     def EvaluateModel(self, request, context):  # noqa: N802, ANN001
-        interface = self.model.interface
+        started = time.perf_counter()
         try:
-            raw = codec.decode_values(interface, request.inputs, who=self.name)
-            inputs = codec.check_inputs(interface, raw, who=self.name)
-            wanted = list(request.outputs)
-            codec.check_wanted(interface, wanted, who=self.name)
-            started = time.perf_counter()
-            try:
-                outputs = self.model.evaluate_outputs(inputs, wanted) if wanted else self.model.evaluate(inputs)
-            except LoomError:
-                raise
-            except Exception as exc:  # a bug in the model: report it, keep serving
-                log.exception("%s: evaluate raised", self.name)
-                raise ModelError(self.name, f"evaluate() raised {type(exc).__name__}: {exc}") from exc
-            seconds = time.perf_counter() - started
-            outputs = codec.check_outputs(interface, outputs, who=self.name, wanted=wanted)
-        except LoomError as exc:
-            if isinstance(exc, ModelError) and exc.model != self.name:
-                message = exc.message.removeprefix(f"{exc.model}: ")
-                exc = type(exc)(self.name, message, metadata={**exc.metadata, "model": self.name})
-            abort(context, exc)
-            return model_pb2.EvaluateModelResponse()
+            outputs = evaluation.evaluate(self.model, codec.decode_values(request.inputs), who=self.name,
+                                          outputs=list(request.outputs))
+        except ModelError as exc:
+            if not isinstance(exc, AnalysisError):  # a bug in the model: keep its traceback in this host's log
+                log.error("%s: %s", self.name, exc.message, exc_info=exc.__cause__ or exc)
+            if exc.model != self.name:  # a model raising under another name is still this host's model
+                exc = type(exc)(self.name, exc.message.removeprefix(f"{exc.model}: "),
+                                metadata={**exc.metadata, "model": self.name})
+            raise exc from exc.__cause__
+        seconds = time.perf_counter() - started
         return model_pb2.EvaluateModelResponse(
-            outputs=codec.encode_values(interface, outputs), compute_seconds=seconds)
+            outputs=codec.encode_values(self.model.interface, outputs), compute_seconds=seconds)
 
 
 def build_server(model: Model, *, name: str = "", address: str = "127.0.0.1:0", workers: int = 16):

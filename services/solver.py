@@ -21,20 +21,25 @@ import threading
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import grpc
 
-from loom._exceptions import LoomError, ModelTimeout, ModelUnavailable, ValidationError
-from loom._status import abort
-from loom.client import GrpcModelClient, ModelClient, ReplicatedModelClient
+from loom import codec
+from loom._exceptions import LoomError, ModelTimeout, ModelUnavailable
+from loom._status import code_of
+from loom.client import GrpcModelClient, ReplicatedModelClient
+from loom.codec import from_proto, to_proto
+from loom.evaluation import ModelClient
+from loom.events import Change, Committed, Event, LoopIteration, ModelFinished, ModelStarted, ValueChange
 from loom.journal import Journal
 from loom.project import bind, load_project
 from loom.solver import Engine
+from loom.types import ValueType
 from loom.v1 import solver_pb2 as spb
 from loom.v1 import solver_pb2_grpc
-from loom.values import check_value, to_proto
-from loom import codec
 
+from ._rpc import rpc
 from ._server import add_common_flags, configure_logging, create_server, env_default, serve_until_signalled
 
 log = logging.getLogger("loom.solver")
@@ -46,18 +51,47 @@ CONNECT_TIMEOUT = 60.0
 _DONE = object()
 
 
-def _keep_last(box: list[spb.PropagateResponse]):  # noqa: ANN202
-    """An emit that keeps only the final Committed or Failed event in ``box``."""
+def value_to_proto(engine: Engine, path: str, value: Any, *, blob_data: bool = False) -> spb.ParameterValue:
+    spec = engine.spec(path)
+    return spb.ParameterValue(path=path, unit=spec.unit, value=to_proto(value, spec.type, blob_data=blob_data))
 
-    def emit(event: spb.PropagateResponse) -> None:
-        if event.WhichOneof("event") in ("committed", "failed"):
-            box[:] = [event]
 
-    return emit
+def change_to_proto(change: ValueChange, type: ValueType | None = None) -> spb.ValueChange:
+    msg = spb.ValueChange(path=change.path, new_value=to_proto(change.new, type, blob_data=False), unit=change.unit)
+    if change.old is not None:
+        msg.old_value.CopyFrom(to_proto(change.old, type, blob_data=False))
+    return msg
+
+
+def event_to_proto(engine: Engine, event: Event) -> spb.PropagateResponse:
+    """The wire form of one engine event."""
+    if isinstance(event, ModelStarted):
+        return spb.PropagateResponse(model_started=spb.ModelStarted(model=event.model, iteration=event.iteration))
+    if isinstance(event, ModelFinished):
+        return spb.PropagateResponse(model_finished=spb.ModelFinished(
+            model=event.model, seconds=event.seconds, iteration=event.iteration,
+            changed_outputs=[value_to_proto(engine, p, v) for p, v, _ in event.changed]))
+    if isinstance(event, LoopIteration):
+        return spb.PropagateResponse(loop_iteration=spb.LoopIteration(
+            models=list(event.models), iteration=event.iteration, residual=event.residual,
+            relaxation=event.relaxation))
+    if isinstance(event, Committed):
+        return spb.PropagateResponse(committed=spb.Committed(
+            revision=event.revision, dry_run=event.dry_run, seconds=event.seconds,
+            evaluated_models=list(event.evaluated_models),
+            changes=[change_to_proto(c, engine.spec(c.path).type) for c in event.changes]))
+    err = event.error
+    return spb.PropagateResponse(failed=spb.Failed(
+        code=code_of(err).value[0], message=err.message, reason=err.reason, model=getattr(err, "model", ""),
+        metadata=err.metadata))
+
+
+def _changes_from_proto(changes) -> list[Change]:  # noqa: ANN001
+    return [Change(c.path, from_proto(c.value), c.unit) for c in changes]
 
 
 class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
-    """``loom.v1.SolverService`` over an :class:`Engine`."""
+    """``loom.v1.SolverService`` over an :class:`Engine`: request in, engine call, response out."""
 
     def __init__(self, engine: Engine) -> None:
         self.engine = engine
@@ -71,14 +105,13 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
         for t in record.timings:
             info.timings.add(model=t.model, seconds=t.seconds, evaluations=t.evaluations)
         if include_changes:
-            info.changes.extend(self.engine.value_change(c.path, c.old, c.new) for c in record.changes
-                                if self._known(c.path))
+            project = self.engine.project
+            info.changes.extend(change_to_proto(ValueChange(c.path, c.old, c.new, project.spec(c.path).unit),
+                                                project.spec(c.path).type)
+                                for c in record.changes if project.has(c.path))
         return info
 
-    def _known(self, path: str) -> bool:
-        model, _, param = path.partition(".")
-        return model in self.engine.project.interfaces and param in self.engine.project.interfaces[model]
-
+    @rpc
     def DescribeProject(self, request, context):  # noqa: N802, ANN001
         e = self.engine
         p = e.project
@@ -95,56 +128,49 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
             connections=[spb.Connection(target=c.target, sources=list(c.sources),
                                         expression=c.expression_text or c.sources[0], scale=c.scale,
                                         offset=c.offset, line=c.line or 0) for c in p.connections],
-            loops=[spb.Loop(models=list(lp)) for lp in e._loops],
+            loops=[spb.Loop(models=list(lp)) for lp in e.loops],
             settings=spb.SolverSettings(tolerance=s.tolerance, max_iterations=s.max_iterations, aitken=s.aitken,
                                         model_timeout_seconds=s.model_timeout, max_relaxation=s.max_relaxation),
         )
 
+    @rpc
     def GetValues(self, request, context):  # noqa: N802, ANN001
-        try:
-            revision, values = self.engine.values(request.paths, revision=request.revision)
-        except LoomError as exc:
-            abort(context, exc)
-            return spb.GetValuesResponse()
-        e = self.engine
+        revision, values = self.engine.values(request.paths, revision=request.revision)
         return spb.GetValuesResponse(revision=revision, values=[
-            spb.ParameterValue(path=p, unit=e._unit(p),
-                               value=to_proto(v, e._type(p), blob_data=request.include_blob_data))
-            for p, v in values.items()])
+            value_to_proto(self.engine, p, v, blob_data=request.include_blob_data) for p, v in values.items()])
 
+    @rpc
     def Propagate(self, request, context):  # noqa: N802, ANN001
+        engine = self.engine
+        changes = _changes_from_proto(request.changes)
         options = dict(dry_run=request.dry_run, author=request.author or context.peer(), message=request.message,
                        base_revision=request.base_revision if request.HasField("base_revision") else None,
                        outputs=list(request.outputs))
         if request.summary_only:  # no progress to stream: run on this RPC's own thread
-            last: list[spb.PropagateResponse] = []
-            try:
-                self.engine.propagate(request.changes, emit=_keep_last(last), **options)
-            except LoomError as exc:
-                abort(context, exc)
-                return
-            yield from last
+            outcome = engine.propagate(changes, **options)
+            yield spb.PropagateResponse(committed=spb.Committed(
+                revision=outcome.revision, dry_run=outcome.dry_run, seconds=outcome.seconds,
+                evaluated_models=outcome.evaluated,
+                changes=[change_to_proto(c, engine.spec(c.path).type) for c in outcome.changes]))
             return
         events: queue.Queue = queue.Queue()
-        failure: list[LoomError] = []
+        failure: list[Exception] = []
 
         def work() -> None:
             try:
-                self.engine.propagate(request.changes, emit=events.put, **options)
-            except LoomError as exc:
+                engine.propagate(changes, emit=events.put, **options)
+            except Exception as exc:  # noqa: BLE001 - re-raised on the RPC's thread, where @rpc maps it
                 failure.append(exc)
-            except Exception as exc:  # a bug: the call still ends with a status, never with OK and no result
-                log.exception("propagation failed")
-                failure.append(LoomError(f"propagation failed: {type(exc).__name__}: {exc}"))
             finally:
                 events.put(_DONE)
 
         threading.Thread(target=work, name="loom-propagate", daemon=True).start()
         while (event := events.get()) is not _DONE:
-            yield event
+            yield event_to_proto(engine, event)
         if failure:
-            abort(context, failure[0])
+            raise failure[0]
 
+    @rpc
     def WatchRevisions(self, request, context):  # noqa: N802, ANN001
         last = request.after_revision if request.after_revision >= 0 else self.engine.head
         while context.is_active():
@@ -154,38 +180,26 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
                 record = self.engine.journal.revision(last)
                 yield spb.WatchRevisionsResponse(revision=self._revision_info(record, include_changes=True))
 
+    @rpc
     def ListRevisions(self, request, context):  # noqa: N802, ANN001
         records = self.engine.journal.revisions(limit=request.limit, include_changes=request.include_changes)
         return spb.ListRevisionsResponse(revisions=[
             self._revision_info(r, include_changes=request.include_changes) for r in records])
 
+    @rpc
     def DiffRevisions(self, request, context):  # noqa: N802, ANN001
         e = self.engine
-        try:
-            changes = e.diff(request.from_revision, request.to_revision or e.head)
-        except LoomError as exc:
-            abort(context, exc)
-            return spb.DiffRevisionsResponse()
-        return spb.DiffRevisionsResponse(changes=[e.value_change(p, old, new) for p, old, new in changes])
+        changes = e.diff(request.from_revision, request.to_revision or e.head)
+        return spb.DiffRevisionsResponse(changes=[change_to_proto(c, e.spec(c.path).type) for c in changes])
 
+    @rpc
     def RevertRevision(self, request, context):  # noqa: N802, ANN001
-        e = self.engine
-        try:
-            past = e.state_at(request.revision)
-            target = {p: past[p] for p in e.project.free_inputs if p in past}
-            problems = [problem for p, v in target.items()  # the models may have tightened their specs since
-                        for problem in check_value(e.project.spec(p), v, path=p)]
-            if problems:
-                raise ValidationError([f"cannot revert to revision {request.revision}: {p}" for p in problems])
-            outcome = e.apply(target, author=request.author or context.peer(),
-                              message=f"revert to revision {request.revision}",
-                              base_revision=request.base_revision if request.HasField("base_revision") else None)
-        except LoomError as exc:
-            abort(context, exc)
-            return spb.RevertRevisionResponse()
+        outcome = self.engine.revert(
+            request.revision, author=request.author or context.peer(),
+            base_revision=request.base_revision if request.HasField("base_revision") else None)
         if not outcome.changes:
             return spb.RevertRevisionResponse()
-        record = e.journal.revision(outcome.revision)
+        record = self.engine.journal.revision(outcome.revision)
         return spb.RevertRevisionResponse(revision=self._revision_info(record, include_changes=True))
 
 

@@ -45,7 +45,7 @@ from loom._exceptions import ProjectError
 from loom._yaml import Entries, YamlReader, read_text
 from loom._yaml import hint as _hint
 from loom._yaml import line as _line
-from loom.model import ParameterSpec, ValueType
+from loom import ParameterSpec, ValueType
 from loom.units import UnitError, conversion, parse_quantity
 
 from ._codec import BOOL, DEFAULT_WORD_ORDER, FORMATS, WORD_ORDERS, Encoding

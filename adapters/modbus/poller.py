@@ -33,7 +33,7 @@ from pymodbus.exceptions import ModbusException
 
 from loom._exceptions import LoomError
 from loom.client import SolverClient
-from loom.model import ParameterSpec, ValueType
+from loom import ParameterSpec, ValueType
 
 from .map import COILS, DISCRETE_INPUTS, HOLDING_REGISTERS, INPUT_REGISTERS, TABLES, Entry, RegisterMap
 

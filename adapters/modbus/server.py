@@ -57,7 +57,7 @@ from pymodbus.simulator import DataType, SimData, SimDevice
 
 from loom._exceptions import LoomError, ValidationError
 from loom.client import SolverClient
-from loom.model import ParameterSpec, ValueType
+from loom import ParameterSpec, ValueType
 
 from .map import BIT_TABLES, COILS, DISCRETE_INPUTS, HOLDING_REGISTERS, INPUT_REGISTERS, Entry, RegisterMap
 

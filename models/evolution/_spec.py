@@ -27,7 +27,7 @@ import numpy as np
 import yaml
 
 from loom._exceptions import ValidationError
-from loom.model import Interface, ValueType
+from loom import Interface, ValueType
 from loom.units import UnitError, conversion, parse_quantity
 
 #: What a generation does with a variant that breaks a constraint.

@@ -23,7 +23,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from loom._exceptions import ValidationError
-from loom.model import Blob, Interface
+from loom import Blob, Interface
 
 from ._phenotype import FORM_INPUTS, GLB_MEDIA_TYPE, FormPhenotype, contact_sheet, lineage_png
 from ._session import DEFAULT_RATE, Checker, Generation, Session, Variant, Verdict, judge

@@ -11,7 +11,7 @@ import tempfile
 
 import numpy as np
 
-from loom.adapters.step import deterministic_step
+from loom.models._step import deterministic_step
 
 from ._bspline import BSplineSurface
 

@@ -31,7 +31,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from loom.adapters.step import deterministic_step
+from loom.models._step import deterministic_step
 
 from ._outline import chord_at, lateral_position, top_at
 

@@ -14,7 +14,7 @@ from typing import Any
 
 from loom._exceptions import LoomError
 from loom.client import SolverClient
-from loom.model import Interface
+from loom import Interface
 from loom.models.evolution import DryRun
 
 #: Dry runs in flight at once.

@@ -30,7 +30,7 @@ from loom.models.evolution import (
 )
 from loom.v1 import evolution_pb2 as epb
 from loom.v1 import evolution_pb2_grpc, parameter_pb2, solver_pb2
-from loom.values import to_proto
+from loom.codec import to_proto
 
 from .._server import create_server
 

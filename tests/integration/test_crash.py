@@ -11,6 +11,7 @@ import pytest
 
 from loom import LoomError, ModelUnavailable
 from loom.cli._up import health
+from loom.events import ModelStarted
 
 from .conftest import EXAMPLES, PROJECTS
 
@@ -32,7 +33,7 @@ def test_a_model_killed_during_a_propagation_fails_it_by_name_and_commits_nothin
     outcome: list[BaseException] = []
 
     def on_event(event):  # noqa: ANN001
-        if event.WhichOneof("event") == "model_started" and event.model_started.model == "c":
+        if isinstance(event, ModelStarted) and event.model == "c":
             started.set()
 
     def propagate() -> None:

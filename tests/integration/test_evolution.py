@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import io
 import json
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -14,6 +13,7 @@ import pytest
 from PIL import Image
 
 from loom.models.evolution import load_spec
+from loom.services import supervisor
 from loom.services.evolution import EvolutionClient
 
 from .conftest import EXAMPLES, tool
@@ -29,38 +29,23 @@ class Service:
 
     def __init__(self, solver: str, state_dir: Path, log: Path) -> None:
         self.solver, self.state_dir, self.log = solver, state_dir, log
-        self.proc: subprocess.Popen | None = None
+        self.process: supervisor.Process | None = None
         self.client: EvolutionClient | None = None
 
     def start(self) -> EvolutionClient:
-        port_file = self.state_dir.parent / "evolution.port"
-        port_file.unlink(missing_ok=True)
-        with open(self.log, "ab") as log:
-            self.proc = subprocess.Popen([sys.executable, "-m", "loom.services.evolution", "--solver", self.solver,
-                                          "--state-dir", str(self.state_dir), "--port", "0", "--port-file",
-                                          str(port_file)], stdout=log, stderr=subprocess.STDOUT)
-        self.client = EvolutionClient(f"127.0.0.1:{_wait_for(port_file, self.proc)}")
+        self.process = supervisor.start("the evolution service", [
+            sys.executable, "-m", "loom.services.evolution", "--solver", self.solver,
+            "--state-dir", str(self.state_dir)], port_file=self.state_dir.parent / "evolution.port", log=self.log)
+        self.client = EvolutionClient(f"127.0.0.1:{self.process.wait_serving(60)}")
         self.client.wait_ready()
         return self.client
 
     def stop(self) -> None:
         if self.client is not None:
             self.client.close()
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            assert self.proc.wait(timeout=30) == 0
-        self.proc = None
-
-
-def _wait_for(port_file: Path, proc: subprocess.Popen) -> int:
-    import time
-
-    deadline = time.monotonic() + 60
-    while not port_file.exists():
-        assert proc.poll() is None, f"the evolution service exited with {proc.returncode}"
-        assert time.monotonic() < deadline, "the evolution service did not bind within 60 s"
-        time.sleep(0.05)
-    return int(port_file.read_text())
+        if self.process is not None:
+            assert self.process.stop(30) == 0
+        self.process = None
 
 
 @pytest.fixture

@@ -8,6 +8,8 @@ import time
 import grpc
 import pytest
 
+from loom.events import Committed, LoopIteration, ModelFinished, ModelStarted
+
 from loom import ConflictError, ConvergenceError, ModelError, ModelTimeout, NotFoundError, ValidationError
 from loom._status import error_info
 from loom.models.pump import operating_point
@@ -37,7 +39,7 @@ def test_pump_loop_meets_the_closed_form_through_unit_conversions(up):
     assert values["pipe.flow"] == pytest.approx(flow, rel=1e-9)
     assert values["pipe.head"] == pytest.approx(head / 0.3048, rel=1e-9)  # m -> ft on the connection
     assert values["pump.flow"] == pytest.approx(flow * 0.98 * 1000 / 60, rel=1e-9)  # the expression, m³/h -> L/min
-    loops = [e.loop_iteration for e in result.events if e.WhichOneof("event") == "loop_iteration"]
+    loops = [e for e in result.events if isinstance(e, LoopIteration)]
     assert loops and loops[-1].residual < 1e-10
     assert result.revision == 2
 
@@ -45,7 +47,7 @@ def test_pump_loop_meets_the_closed_form_through_unit_conversions(up):
 def test_without_a_listener_only_the_result_is_streamed(up):
     run = up(EXAMPLES / "pump" / "project.yaml")
     result = run.client.propagate({"pump.shutoff_head": 41.0})
-    assert [e.WhichOneof("event") for e in result.events] == ["committed"] and result.revision == 2
+    assert [type(e) for e in result.events] == [Committed] and result.revision == 2
 
 
 def test_only_the_downstream_closure_is_evaluated(up):
@@ -62,8 +64,8 @@ def test_independent_models_run_concurrently(up):
     run = up(PROJECTS / "concurrent.yaml")
     run.client.propagate({"b.seconds": 0.4, "c.seconds": 0.4})
     result = run.client.propagate({"a.x": 2.0}, on_event=lambda event: None)
-    kinds = [(e.WhichOneof("event"), getattr(e, e.WhichOneof("event")).model) for e in result.events
-             if e.WhichOneof("event") in ("model_started", "model_finished")]
+    kinds = [("model_started" if isinstance(e, ModelStarted) else "model_finished", e.model) for e in result.events
+             if isinstance(e, (ModelStarted, ModelFinished))]
     b_start, c_start = kinds.index(("model_started", "b")), kinds.index(("model_started", "c"))
     first_finish = min(kinds.index(("model_finished", "b")), kinds.index(("model_finished", "c")))
     assert max(b_start, c_start) < first_finish  # both started before either finished
@@ -141,7 +143,8 @@ def test_a_loop_that_does_not_converge_fails_and_commits_nothing(up):
     assert run.client.get(["grow.y"])["grow.y"] == pytest.approx(2.0, rel=1e-8)  # x = 0.5 x + 1
     before = run.client.get()
     with pytest.raises(ConvergenceError, match=r"^loop grow -> echo: did not converge in 60 iterations "
-                                               r"\(residual [\d.e+]+, tolerance 1e-09\)$") as err:
+                                               r"\(residual [\d.e+]+, tolerance 1e-09\); raise solver.max_iterations "
+                                               r"or set solver.aitken: true in the project file$") as err:
         run.client.propagate({"grow.gain": 2.0})
     assert err.value.reason == "LOOP_NOT_CONVERGED"
     assert run.client.get() == before and run.client.head() == 1

@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 from loom import AnalysisError
-from loom.adapters.function import func_model
+from loom.function import func_model
 
 
 def slow(x: float = 1.0, seconds: float = 0.0) -> float:

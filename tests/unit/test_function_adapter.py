@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from loom import AnalysisError, Blob, DeclarationError, Model, ModelError, ValueType
-from loom.adapters.function import FunctionModelBuilder, func_model
+from loom.function import FunctionModelBuilder, func_model
 
 
 def pane(width, height, thickness=4.0):

@@ -11,8 +11,9 @@ import loom
 def test_the_public_names_are_pinned():
     assert loom.__all__ == [
         "AnalysisError", "Blob", "Causality", "ConflictError", "ConvergenceError", "DeclarationError",
-        "DrivenValueError", "ExpressionError", "Interface", "JournalError", "LoomError", "Model", "ModelError", "ModelTimeout", "ModelUnavailable",
-        "NotFoundError", "ParameterSpec", "ProjectError", "UnitError", "ValidationError", "ValueType",
+        "DrivenValueError", "ExpressionError", "InvalidReply", "Interface", "JournalError", "LoomError", "Model",
+        "ModelError", "ModelTimeout", "ModelUnavailable", "NotFoundError", "ParameterSpec", "ProjectError", "UnitError",
+        "ValidationError", "ValueType", "func_model",
     ]
     assert all(hasattr(loom, name) for name in loom.__all__)
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from loom import LoomError, ProjectError
-from loom.model import Causality, ParameterSpec, ValueType
+from loom import Causality, ParameterSpec, ValueType
 from loom.scenario import Expectation, check, export, load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -9,15 +9,14 @@ import numpy as np
 import pytest
 
 from loom import ConflictError, ConvergenceError, ModelError, NotFoundError, ValidationError
-from loom.client import LocalModelClient
+from loom.evaluation import LocalModelClient
 from loom.journal import Journal
 from loom.models.pump import operating_point
 from loom.models.sellar import SOLUTION
 from loom.project import bind, load_project
 from loom.services.model_host import instantiate
 from loom.solver import Engine
-from loom.v1 import solver_pb2 as spb
-from loom.values import to_proto
+from loom.events import Change, Committed, Event, Failed, LoopIteration, ModelStarted
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -33,8 +32,8 @@ def engine(project_file: Path, tmp_path: Path, **settings) -> Engine:
     return e
 
 
-def change(path: str, value, unit: str = "") -> spb.Change:  # noqa: ANN001
-    return spb.Change(path=path, value=to_proto(value), unit=unit)
+def change(path: str, value, unit: str = "") -> Change:  # noqa: ANN001
+    return Change(path, value, unit)
 
 
 @pytest.fixture
@@ -94,17 +93,16 @@ def test_a_stale_base_revision_is_a_conflict(pump: Engine):
 def test_a_dry_run_changes_nothing(pump: Engine):
     before = dict(pump.state)
     outcome = pump.propagate([change("pump.shutoff_head", 50.0)], dry_run=True)
-    assert outcome.dry_run and {path: new for path, _, new in outcome.changes}["pump.head"] > before["pump.head"]
+    assert outcome.dry_run and {c.path: c.new for c in outcome.changes}["pump.head"] > before["pump.head"]
     assert pump.state == before and pump.journal.head() == 1
 
 
 def test_events_stream_in_order_and_end_with_committed(pump: Engine):
-    events: list[spb.PropagateResponse] = []
+    events: list[Event] = []
     pump.propagate([change("pump.shutoff_head", 45.0)], emit=events.append)
-    kinds = [e.WhichOneof("event") for e in events]
-    assert kinds[0] == "model_started" and kinds[-1] == "committed"
-    assert "loop_iteration" in kinds
-    iterations = [e.loop_iteration for e in events if e.WhichOneof("event") == "loop_iteration"]
+    assert isinstance(events[0], ModelStarted) and isinstance(events[-1], Committed)
+    iterations = [e for e in events if isinstance(e, LoopIteration)]
+    assert iterations
     assert [i.iteration for i in iterations] == list(range(1, len(iterations) + 1))
     assert iterations[-1].residual < 1e-10
 
@@ -120,9 +118,9 @@ def test_aitken_needs_fewer_sweeps_on_the_pump_loop(tmp_path: Path):
     counts = {}
     for aitken in (False, True):
         e = engine(ROOT / "examples" / "pump" / "project.yaml", tmp_path / str(aitken), aitken=aitken)
-        events: list[spb.PropagateResponse] = []
+        events: list[Event] = []
         e.propagate([change("pump.shutoff_head", 45.0)], emit=events.append)
-        counts[aitken] = sum(ev.WhichOneof("event") == "loop_iteration" for ev in events)
+        counts[aitken] = sum(isinstance(ev, LoopIteration) for ev in events)
         assert e.state["pump.head"] == pytest.approx(operating_point(shutoff_head=45.0)[0], rel=1e-9)
     assert counts[True] < counts[False]
 
@@ -153,7 +151,7 @@ def test_values_at_a_past_revision_and_revision_zero(pump: Engine):
 
 
 def test_array_values_round_trip_through_the_journal(tmp_path: Path):
-    from loom.adapters.function import func_model
+    from loom.function import func_model
 
     def norm(v=np.zeros(3)):  # noqa: ANN001, B008
         return float(np.linalg.norm(v))
@@ -165,10 +163,10 @@ def test_array_values_round_trip_through_the_journal(tmp_path: Path):
     bound = bind(project, {"n": Norm().interface})
     e = Engine(bound, {"n": LocalModelClient(Norm(), name="n")}, Journal(tmp_path / "j.sqlite3"))
     e.initial_solve()
-    e.propagate([spb.Change(path="n.v", value=to_proto(np.array([3.0, 4.0, 0.0])))])
+    e.propagate([Change("n.v", np.array([3.0, 4.0, 0.0]))])
     assert e.state["n.n"] == 5.0
     with pytest.raises(ValidationError, match=r"n.v: shape 2 does not match 3"):
-        e.propagate([spb.Change(path="n.v", value=to_proto(np.array([3.0, 4.0])))])
+        e.propagate([Change("n.v", np.array([3.0, 4.0]))])
     np.testing.assert_array_equal(e.journal.state()["n.v"], [3.0, 4.0, 0.0])
 
 
@@ -176,10 +174,10 @@ def test_a_dry_run_for_some_outputs_computes_only_what_they_need(tmp_path: Path)
     e = engine(ROOT / "examples" / "sellar" / "project.yaml", tmp_path)
     some = e.propagate([change("design.z1", 4.0)], dry_run=True, outputs=["d1.y1"])
     assert "obj" not in some.evaluated and {"design", "d1", "d2"} <= set(some.evaluated)
-    assert not any(p.startswith("obj.") for p, _, _ in some.changes)
+    assert not any(c.path.startswith("obj.") for c in some.changes)
     full = e.propagate([change("design.z1", 4.0)], dry_run=True)
     assert "obj" in full.evaluated
-    assert {p: new for p, _, new in some.changes}["d1.y1"] == {p: new for p, _, new in full.changes}["d1.y1"]
+    assert {c.path: c.new for c in some.changes}["d1.y1"] == {c.path: c.new for c in full.changes}["d1.y1"]
 
 
 def test_outputs_are_named_for_dry_runs_only_and_must_be_outputs(pump: Engine):
@@ -195,7 +193,7 @@ def _bound_pair(tmp_path: Path, *, seconds: float = 0.0) -> Engine:
     """source.y drives sink.z (bounded 0..10); the sink sleeps ``seconds`` (an option) on every call."""
     import time
 
-    from loom.adapters.function import func_model
+    from loom.function import func_model
 
     def source(x: float = 1.0) -> float:
         return x
@@ -220,11 +218,11 @@ def test_a_driven_input_out_of_bounds_fails_naming_the_connection(tmp_path: Path
     from loom import DrivenValueError
 
     e = _bound_pair(tmp_path)
-    events: list[spb.PropagateResponse] = []
+    events: list[Event] = []
     with pytest.raises(DrivenValueError) as err:
         e.propagate([change("source.x", 20.0)], emit=events.append)
     assert err.value.message == "sink.z: 20 is above the maximum 10 (driven by source.y on line 6)"
-    assert events[-1].failed.reason == "DRIVEN_INPUT_INVALID" and events[-1].failed.code == 9  # FAILED_PRECONDITION
+    assert isinstance(events[-1], Failed) and events[-1].error is err.value
     assert e.head == 1 and e.state["sink.z"] == 1.0
 
 
@@ -248,7 +246,7 @@ def test_a_dry_run_does_not_wait_for_a_commit_in_progress(tmp_path: Path):
     committing.start()
     assert slow.wait(10)  # the commit is inside the sink now, holding the commit lock
     dry = e.propagate([change("source.x", 3.0)], dry_run=True)
-    assert dry.revision == 1 and {p: n for p, _, n in dry.changes}["sink.w"] == 6.0
+    assert dry.revision == 1 and {c.path: c.new for c in dry.changes}["sink.w"] == 6.0
     release.set()
     committing.join(10)
     assert e.head == 2 and e.state["sink.w"] == 10.0
@@ -265,11 +263,11 @@ def test_a_journal_that_cannot_record_fails_the_propagation_and_changes_nothing(
         raise sqlite3.OperationalError("database or disk is full")
 
     e.journal.commit = full
-    events: list[spb.PropagateResponse] = []
+    events: list[Event] = []
     with pytest.raises(JournalError, match="the journal could not record the revision: OperationalError: database or "
                                            "disk is full"):
         e.propagate([change("source.x", 2.0)], emit=events.append)
-    assert events[-1].WhichOneof("event") == "failed" and events[-1].failed.reason == "JOURNAL_FAILED"
+    assert isinstance(events[-1], Failed) and events[-1].error.reason == "JOURNAL_FAILED"
     assert e.head == 1 and e.state["sink.w"] == 2.0
 
 
@@ -280,7 +278,55 @@ def test_infinite_values_are_refused(pump: Engine):
 
 def test_diff_from_revision_zero_is_against_the_defaults(pump: Engine):
     pump.propagate([change("pump.shutoff_head", 45.0)])
-    diff = {p: (old, new) for p, old, new in pump.diff(0, 2)}
+    diff = {c.path: (c.old, c.new) for c in pump.diff(0, 2)}
     assert diff["pump.shutoff_head"] == (40.0, 45.0)  # the default, not "no value"
     assert "pipe.static_head" not in diff  # at its default in both
     assert diff["pump.head"][0] is None  # outputs have no value before the initial solve
+
+
+class _Liar(LocalModelClient):
+    """A model client whose host, after the initial solve, replies with ``reply(outputs)``: a host that breaks the rules."""
+
+    def __init__(self, model, reply, **kw) -> None:  # noqa: ANN001
+        super().__init__(model, **kw)
+        self.reply = reply
+        self.lying = False
+
+    def evaluate(self, inputs, *, timeout=None, outputs=()):  # noqa: ANN001
+        honest = super().evaluate(inputs, timeout=timeout, outputs=outputs)
+        return self.reply(dict(honest)) if self.lying else honest
+
+
+@pytest.mark.parametrize(("reply", "problem"), [
+    (lambda out: {}, "source.y: missing from the reply"),
+    (lambda out: {"y": "2"}, "source.y: expected real, got text"),
+    (lambda out: {"y": float("nan")}, "source.y: nan is not a finite number"),
+    (lambda out: {"y": 2e6}, "source.y: 2e+06 m is above the maximum 1e+06 m"),
+    (lambda out: {**out, "bogus": 1.0}, "source.bogus: no such output"),
+    (lambda out: {**out, "x": 1.0}, "source.x: no such output"),
+    (lambda out: {"y": np.array([1.0, 2.0])}, "source.y: expected real, got array"),
+])
+def test_every_reply_is_checked_against_the_bound_interface_and_a_bad_one_commits_nothing(tmp_path: Path, reply,
+                                                                                            problem: str):
+    from loom import InvalidReply
+    from loom.function import func_model
+
+    Source = func_model(lambda x=1.0: x, name="Source").input("x").output("y", unit="m", maximum=1e6).build()
+    Sink = func_model(lambda z=1.0: 2 * z, name="Sink").input("z", unit="m").output("w").build()
+    project_file = tmp_path / "pair.yaml"
+    project_file.write_text("name: pair\nmodels:\n  source: {run: 'x:Source'}\n  sink: {run: 'x:Sink'}\n"
+                            "connections:\n  - sink.z <- source.y\n")
+    models = {"source": Source(), "sink": Sink()}
+    liar = _Liar(models["source"], reply, name="source")
+    bound = bind(load_project(project_file), {n: m.interface for n, m in models.items()})
+    e = Engine(bound, {"source": liar, "sink": LocalModelClient(models["sink"], name="sink")},
+               Journal(tmp_path / "j.sqlite3"))
+    e.initial_solve()
+    before, liar.lying = dict(e.state), True
+    events: list[Event] = []
+    with pytest.raises(InvalidReply) as err:
+        e.propagate([change("source.x", 3.0)], emit=events.append)
+    assert err.value.message == f"source: invalid reply: {problem}"
+    assert err.value.model == "source" and err.value.metadata["output"] == problem.partition(":")[0]
+    assert isinstance(events[-1], Failed) and events[-1].error is err.value
+    assert e.state == before and e.head == 1 and e.journal.head() == 1

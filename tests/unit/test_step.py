@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from loom.adapters.step import STEP_TIMESTAMP, deterministic_step
+from loom.models._step import STEP_TIMESTAMP, deterministic_step
 
 HEADER = (b"ISO-10303-21;\nHEADER;\nFILE_NAME('Open CASCADE Shape Model','%s',('Author'),(\n"
           b"    'Open CASCADE'),'Open CASCADE STEP processor 7.9','Open CASCADE 7.9','Unknown');\nENDSEC;\nDATA;\n"

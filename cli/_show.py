@@ -10,9 +10,12 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from ..model import Blob
-from ..units import format_unit
-from ..values import describe, from_proto
+from loom.events import Committed, Event, Failed, LoopIteration, ModelFinished, ModelStarted
+from loom.paths import split_path
+from loom.types import Blob
+from loom.units import format_unit
+from loom.codec import from_proto
+from loom.values import describe
 
 #: Width of tables when stdout is not a terminal (logs, CI, pipes): wide enough not to cut values.
 PIPE_WIDTH = 160
@@ -56,30 +59,24 @@ def changes_table(changes, title: str = "what changed") -> None:  # noqa: ANN001
         console.print("nothing changed")
 
 
-def event_line(event) -> str:  # noqa: ANN001
-    kind = event.WhichOneof("event")
-    if kind == "model_started":
-        e = event.model_started
-        it = f" (iteration {e.iteration})" if e.iteration else ""
-        return f"  ▶ {e.model}{it}"
-    if kind == "model_finished":
-        e = event.model_finished
-        names = ", ".join(p.path.split(".", 1)[1] for p in e.changed_outputs[:6])
-        more = f" +{len(e.changed_outputs) - 6}" if len(e.changed_outputs) > 6 else ""
-        return f"  ✓ {e.model} {e.seconds * 1000:.1f} ms, {len(e.changed_outputs)} changed" + (
+def event_line(event: Event) -> str:
+    if isinstance(event, ModelStarted):
+        it = f" (iteration {event.iteration})" if event.iteration else ""
+        return f"  ▶ {event.model}{it}"
+    if isinstance(event, ModelFinished):
+        names = ", ".join(split_path(p).name for p, _, _ in event.changed[:6])
+        more = f" +{len(event.changed) - 6}" if len(event.changed) > 6 else ""
+        return f"  ✓ {event.model} {event.seconds * 1000:.1f} ms, {len(event.changed)} changed" + (
             f": {names}{more}" if names else "")
-    if kind == "loop_iteration":
-        e = event.loop_iteration
-        return (f"  ↻ loop {' ⇄ '.join(e.models)} iteration {e.iteration}: residual {e.residual:.3e}"
-                f" (relaxation {e.relaxation:.3f})")
-    if kind == "committed":
-        e = event.committed
-        what = "dry run against revision" if e.dry_run else "committed revision"
-        return f"  ● {what} {e.revision} in {e.seconds * 1000:.1f} ms, {len(e.changes)} values changed"
-    if kind == "failed":
-        e = event.failed
-        return f"  ✗ failed: {e.message}"
-    return f"  ? {kind}"
+    if isinstance(event, LoopIteration):
+        return (f"  ↻ loop {' ⇄ '.join(event.models)} iteration {event.iteration}: residual {event.residual:.3e}"
+                f" (relaxation {event.relaxation:.3f})")
+    if isinstance(event, Committed):
+        what = "dry run against revision" if event.dry_run else "committed revision"
+        return f"  ● {what} {event.revision} in {event.seconds * 1000:.1f} ms, {len(event.changes)} values changed"
+    if isinstance(event, Failed):
+        return f"  ✗ failed: {event.error.message}"
+    return f"  ? {type(event).__name__}"
 
 
 def value_of(pv) -> Any:  # noqa: ANN001

@@ -19,14 +19,13 @@ import json
 import os
 import re
 import shlex
-import signal
-import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
-from .._exceptions import LoomError
+from loom._exceptions import LoomError
+from loom.services import supervisor
+from loom.services.supervisor import alive, terminate
 
 RUN_FILE = "evolution.json"
 #: Seconds `loom evolve serve` waits for the service to bind.
@@ -54,7 +53,6 @@ def _run_file(args) -> dict[str, Any] | None:  # noqa: ANN001
 
 def evolution_address(args) -> str:  # noqa: ANN001
     """--evolution, else LOOM_EVOLUTION, else the run file `loom evolve serve` wrote."""
-    from ._up import alive
 
     if getattr(args, "evolution", ""):
         return args.evolution
@@ -86,7 +84,7 @@ def _session_id(args, client) -> str:  # noqa: ANN001
 
 # -- showing --------------------------------------------------------------------------------------------------------
 def _verdict_values(verdict) -> dict[str, Any]:  # noqa: ANN001
-    from ..values import from_proto
+    from loom.codec import from_proto
 
     return {p.path: from_proto(p.value) for p in verdict.values}
 
@@ -114,7 +112,7 @@ def _operator(value: int) -> str:
 
 
 def _show_generation(g, *, title: str = "") -> None:  # noqa: ANN001
-    from ..values import describe
+    from loom.values import describe
     from . import _show
 
     origin = list(g.origin.genes)
@@ -152,7 +150,7 @@ def _emit(args, g, *, title: str = "") -> None:  # noqa: ANN001
 # -- commands -------------------------------------------------------------------------------------------------------
 def cmd_serve(args) -> int:  # noqa: ANN001
     from . import _show
-    from ._up import alive, solver_address
+    from ._up import solver_address
 
     directory = _run_dir(args)
     existing = _run_file(args)
@@ -161,36 +159,28 @@ def cmd_serve(args) -> int:  # noqa: ANN001
     solver = solver_address(args)
     state = Path(args.state_dir or directory / "evolution").resolve()
     directory.mkdir(parents=True, exist_ok=True)
-    port_file = directory / "evolution.port"
-    port_file.unlink(missing_ok=True)
     log_path = directory / "evolution.log"
-    with open(log_path, "ab") as log:
-        proc = subprocess.Popen([sys.executable, "-m", "loom.services.evolution", "--solver", solver, "--state-dir",
-                                 str(state), "--host", args.host, "--port", str(args.port), "--port-file",
-                                 str(port_file)], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True)
-    deadline = time.monotonic() + SERVE_TIMEOUT
-    while not port_file.exists():
-        if proc.poll() is not None:
-            raise LoomError(f"the evolution service exited with code {proc.returncode}; see {log_path}")
-        if time.monotonic() > deadline:
-            os.kill(proc.pid, signal.SIGTERM)
-            raise LoomError(f"the evolution service did not come up within {SERVE_TIMEOUT:g} s; see {log_path}")
-        time.sleep(0.05)
-    info = {"address": f"{args.host}:{int(port_file.read_text())}", "pid": proc.pid, "solver": solver,
+    process = supervisor.start("the evolution service", [
+        sys.executable, "-m", "loom.services.evolution", "--solver", solver, "--state-dir", str(state),
+        "--host", args.host], port=args.port, port_file=directory / "evolution.port", log=log_path, new_session=True)
+    try:
+        port = process.wait_serving(SERVE_TIMEOUT)
+    except LoomError:
+        process.stop()
+        raise
+    info = {"address": f"{args.host}:{port}", "pid": process.pid, "solver": solver,
             "state_dir": str(state), "log": str(log_path)}
     (directory / RUN_FILE).write_text(json.dumps(info, indent=2) + "\n")
     if args.json:
         _show.print_json(info)
     else:
-        _show.console.print(f"evolution service at {info['address']} (pid {proc.pid}) for the solver at {solver}; "
+        _show.console.print(f"evolution service at {info['address']} (pid {process.pid}) for the solver at {solver}; "
                             f"sessions in {state}")
     return 0
 
 
 def cmd_stop(args) -> int:  # noqa: ANN001
     from . import _show
-    from ._up import alive, terminate
 
     data = _run_file(args)
     path = _run_dir(args) / RUN_FILE

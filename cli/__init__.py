@@ -27,14 +27,14 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .._exceptions import LoomError
-from ..values import describe as describe_value
+from loom._exceptions import LoomError
+from loom.values import describe as describe_value
 
 __all__ = ["main"]
 
 
 def _client(args):  # noqa: ANN001, ANN202
-    from ..client import SolverClient
+    from loom.client import SolverClient
     from ._up import solver_address
 
     return SolverClient(solver_address(args))
@@ -96,7 +96,7 @@ def cmd_status(args) -> int:  # noqa: ANN001
 
 
 def cmd_describe(args) -> int:  # noqa: ANN001
-    from ..units import format_unit
+    from loom.units import format_unit
     from . import _show
 
     with _client(args) as client:
@@ -168,7 +168,7 @@ def cmd_get(args) -> int:  # noqa: ANN001
     if args.json:
         _show.print_json({"revision": revision, "values": {p: {"value": v, "unit": u} for p, (v, u) in values.items()}})
         return 0
-    from ..units import format_unit
+    from loom.units import format_unit
 
     _show.table(f"revision {revision}", ["parameter", "value", "unit"],
                 [[p, describe_value(v, u).removesuffix(f" {format_unit(u)}") if u else describe_value(v),
@@ -217,7 +217,7 @@ def cmd_set(args) -> int:  # noqa: ANN001
 
 
 def cmd_run(args) -> int:  # noqa: ANN001
-    from .. import scenario as sc
+    from loom import scenario as sc
     from . import _show
 
     scenario = sc.load_scenario(args.scenario)
@@ -287,7 +287,7 @@ def cmd_revert(args) -> int:  # noqa: ANN001
 
 
 def cmd_replay(args) -> int:  # noqa: ANN001
-    from ..replay import replay_journal
+    from loom.replay import replay_journal
     from . import _show
 
     with _client(args) as client:
@@ -304,7 +304,7 @@ def cmd_replay(args) -> int:  # noqa: ANN001
 
 
 def cmd_export(args) -> int:  # noqa: ANN001
-    from .. import scenario as sc
+    from loom import scenario as sc
     from . import _show
 
     with _client(args) as client:
@@ -321,7 +321,7 @@ def cmd_export(args) -> int:  # noqa: ANN001
 
 
 def cmd_graph(args) -> int:  # noqa: ANN001
-    from ..project import bind, load_project
+    from loom.project import bind, load_project
     from . import _show
 
     if args.project:
@@ -395,7 +395,7 @@ def _parser() -> argparse.ArgumentParser:
     p = add("graph", cmd_graph, "a PNG picture of the models and their connections")
     p.add_argument("-o", "--output", default="graph.png")
     p.add_argument("--project", default="", help="a project file (default: the running project's)")
-    from ..adapters.modbus.cli import register as register_modbus
+    from ._modbus import register as register_modbus
 
     register_modbus(sub)  # loom modbus serve | poll MAP
     from ._evolve import register as register_evolve

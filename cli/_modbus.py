@@ -18,7 +18,7 @@ from typing import Any
 
 from loom._exceptions import LoomError
 
-from .map import RegisterMap, load_map
+from loom.adapters.modbus.map import RegisterMap, load_map
 
 #: The log line format of both commands.
 LOG_FORMAT = "%(asctime)s %(name)s %(levelname)s %(message)s"
@@ -50,7 +50,7 @@ def register(subparsers: Any) -> None:
 
 def _setup(args: argparse.Namespace, regmap: RegisterMap | None = None) -> tuple[RegisterMap, Any, dict[str, Any]]:
     """The map, a solver client and the checked specs; LoomError (one line) on any problem."""
-    from loom.cli._up import solver_address
+    from ._up import solver_address
     from loom.client import SolverClient
 
     try:
@@ -86,7 +86,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     log = logging.getLogger("loom.modbus.server")
 
     async def serve() -> None:
-        from .server import BridgeServer
+        from loom.adapters.modbus.server import BridgeServer
 
         stop = _stop_event()
         server = BridgeServer(regmap, client, specs, host=host, port=port)
@@ -128,7 +128,7 @@ def cmd_poll(args: argparse.Namespace) -> int:
     log = logging.getLogger("loom.modbus.poller")
 
     async def poll() -> None:
-        from .poller import Poller
+        from loom.adapters.modbus.poller import Poller
 
         stop = _stop_event()
         poller = Poller(regmap, client, specs, host=host, port=port, interval=interval, timeout=device.timeout,

@@ -14,9 +14,10 @@ from typing import Any
 import grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from .._exceptions import LoomError
-from ..project import load_project
-from ..services.launcher import RUN_FILE
+from loom._exceptions import LoomError
+from loom.project import load_project
+from loom.services.launcher import RUN_FILE
+from loom.services.supervisor import alive, terminate
 
 #: Seconds `loom up` waits for the whole project to come up.
 UP_TIMEOUT = 300.0
@@ -32,16 +33,6 @@ def read_run_file(directory: Path) -> dict[str, Any] | None:
         return json.loads((directory / RUN_FILE).read_text())
     except (OSError, json.JSONDecodeError):
         return None
-
-
-def alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def solver_address(args) -> str:  # noqa: ANN001
@@ -84,24 +75,6 @@ def up(args) -> dict[str, Any]:  # noqa: ANN001
             raise LoomError(f"loom up: the project did not come up within {UP_TIMEOUT:g} s; see {directory}/logs/")
         time.sleep(0.05)
     return status(args)
-
-
-def terminate(pid: int, timeout: float = DOWN_TIMEOUT, *, done=lambda: False) -> None:  # noqa: ANN001
-    """SIGTERM ``pid`` and wait until it is gone (or ``done()``); SIGKILL its group after ``timeout``."""
-    os.kill(pid, signal.SIGTERM)
-    deadline = time.monotonic() + timeout
-    while alive(pid) and not done():
-        try:  # reap it if it is our child (tests start it in-process)
-            os.waitpid(pid, os.WNOHANG)
-        except ChildProcessError:
-            pass
-        if time.monotonic() > deadline:
-            try:
-                os.killpg(pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                os.kill(pid, signal.SIGKILL)
-            break
-        time.sleep(0.05)
 
 
 def down(args) -> dict[str, Any]:  # noqa: ANN001

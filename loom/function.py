@@ -4,7 +4,7 @@ In the spirit of OpenMDAO's ``func_api``: a small chainable builder checks every
 declaration against what the function really takes (``inspect.signature``) and
 builds an ordinary :class:`loom.Model` subclass::
 
-    from loom.adapters.function import func_model
+    from loom import func_model
 
     def pane(width, height, thickness=4.0):
         area = width * height
@@ -55,7 +55,9 @@ from typing import Any
 
 import numpy as np
 
-from loom import Blob, DeclarationError, Model, ModelError, ValueType
+from ._exceptions import DeclarationError, ModelError
+from .model import Model
+from .types import Blob, ValueType
 
 _KINDS_REFUSED = {
     inspect.Parameter.VAR_POSITIONAL: "*",

@@ -1,0 +1,28 @@
+"""The import contracts of pyproject.toml cover every module of core (scripts/lint_imports.py checks them)."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _contracts() -> dict[str, dict]:
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    return {c["name"]: c for c in config["tool"]["importlinter"]["contracts"]}
+
+
+def test_every_core_module_is_forbidden_to_import_the_layers_above():
+    core = {f"loom.{p.stem}" for p in (ROOT / "loom").glob("*.py") if p.stem not in ("__init__", "__main__")}
+    core.add("loom.v1")
+    contract = next(c for name, c in _contracts().items() if name.startswith("Core imports nothing above it"))
+    assert set(contract["source_modules"]) == core
+    assert set(contract["forbidden_modules"]) == {"loom.cli", "loom.services", "loom.adapters", "loom.models"}
+
+
+def test_the_layers_name_every_mapped_folder():
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    mapped = {p for p in config["tool"]["setuptools"]["package-dir"] if p != "loom"}
+    layers = next(c for c in _contracts().values() if c["type"] == "layers")["layers"]
+    assert {m.strip() for layer in layers for m in layer.split("|")} == mapped
