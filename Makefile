@@ -7,9 +7,10 @@ TOOLS := $(CURDIR)/.tools/bin
 BUF_VERSION := v1.75.0
 GRPCURL_VERSION := v1.9.3
 HEALTH_PROBE_VERSION := v0.4.63
+NODE_HOST := tests/integration/hosts/node
 export PATH := $(CURDIR)/$(BIN):$(TOOLS):$(PATH)
 
-.PHONY: setup proto tools mbpoll lint test test-unit test-integration demo bench clean
+.PHONY: setup proto tools mbpoll node-hosts lint test test-unit test-integration demo bench clean
 
 setup: $(VENV)/.installed proto
 
@@ -36,17 +37,23 @@ $(TOOLS)/grpcurl:
 $(TOOLS)/grpc-health-probe:
 	GOBIN=$(TOOLS) GOFLAGS=-mod=mod go install github.com/grpc-ecosystem/grpc-health-probe@$(HEALTH_PROBE_VERSION)
 
+# The Node.js model host of the integration tests: its packages, exactly as package-lock.json pins them.
+node-hosts: $(NODE_HOST)/node_modules/.package-lock.json
+$(NODE_HOST)/node_modules/.package-lock.json: $(NODE_HOST)/package-lock.json
+	@if command -v npm >/dev/null; then cd $(NODE_HOST) && npm ci --ignore-scripts --no-audit --no-fund; \
+	  else echo "make: npm is not installed, so the Node.js model host has no packages (its tests need them)"; fi
+
 lint: setup tools
 	$(TOOLS)/buf lint
 	$(BIN)/ruff check .
 
-test: setup lint
+test: setup lint node-hosts
 	$(BIN)/python -m pytest
 
 test-unit: setup
 	$(BIN)/python -m pytest tests/unit
 
-test-integration: setup tools
+test-integration: setup tools node-hosts
 	$(BIN)/python -m pytest tests/integration
 
 demo: setup
@@ -57,4 +64,4 @@ bench: setup
 
 clean:
 	-$(BIN)/loom down
-	rm -rf $(VENV) .tools .loom out loom/v1
+	rm -rf $(VENV) .tools .loom out loom/v1 $(NODE_HOST)/node_modules
