@@ -43,7 +43,13 @@ $(NODE_HOST)/node_modules/.package-lock.json: $(NODE_HOST)/package-lock.json
 	@if command -v npm >/dev/null; then cd $(NODE_HOST) && npm ci --ignore-scripts --no-audit --no-fund; \
 	  else echo "make: npm is not installed, so the Node.js model host has no packages (its tests need them)"; fi
 
-lint: setup tools
+# google/rpc/*.proto for buf, from the pinned googleapis-common-protos (its Python code is what runs).
+GOOGLE_RPC := $(CURDIR)/.tools/proto/google/rpc
+$(GOOGLE_RPC)/status.proto: $(VENV)/.installed
+	mkdir -p $(GOOGLE_RPC)
+	cp $$($(BIN)/python -c 'import google.rpc.status_pb2 as s, pathlib; print(pathlib.Path(s.__file__).parent)')/{status,code,error_details}.proto $(GOOGLE_RPC)/
+
+lint: setup tools $(GOOGLE_RPC)/status.proto
 	$(TOOLS)/buf lint
 	$(BIN)/ruff check .
 	$(BIN)/python scripts/lint_imports.py

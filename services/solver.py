@@ -36,6 +36,7 @@ from loom.journal import Journal
 from loom.project import bind, load_project
 from loom.solver import Engine
 from loom.types import ValueType
+from loom.v1 import parameter_pb2 as pb
 from loom.v1 import solver_pb2 as spb
 from loom.v1 import solver_pb2_grpc
 
@@ -51,9 +52,9 @@ CONNECT_TIMEOUT = 60.0
 _DONE = object()
 
 
-def value_to_proto(engine: Engine, path: str, value: Any, *, blob_data: bool = False) -> spb.ParameterValue:
+def value_to_proto(engine: Engine, path: str, value: Any, *, blob_data: bool = False) -> pb.ParameterValue:
     spec = engine.spec(path)
-    return spb.ParameterValue(path=path, unit=spec.unit, value=to_proto(value, spec.type, blob_data=blob_data))
+    return pb.ParameterValue(path=path, unit=spec.unit, value=to_proto(value, spec.type, blob_data=blob_data))
 
 
 def change_to_proto(change: ValueChange, type: ValueType | None = None) -> spb.ValueChange:

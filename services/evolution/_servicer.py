@@ -29,7 +29,7 @@ from loom.models.evolution import (
     spec_from_dict,
 )
 from loom.v1 import evolution_pb2 as epb
-from loom.v1 import evolution_pb2_grpc, parameter_pb2, solver_pb2
+from loom.v1 import evolution_pb2_grpc, parameter_pb2
 from loom.codec import to_proto
 
 from .._server import create_server
@@ -84,7 +84,7 @@ def settings_to_pb(s: Mapping[str, Any]) -> epb.OperationSettings:
 
 def verdict_to_pb(v: Verdict) -> epb.Verdict:
     return epb.Verdict(revision=v.revision, error=v.error, broken_constraints=list(v.broken), ok=v.ok,
-                       values=[solver_pb2.ParameterValue(path=p, value=to_proto(x), unit=v.units.get(p, ""))
+                       values=[parameter_pb2.ParameterValue(path=p, value=to_proto(x), unit=v.units.get(p, ""))
                                for p, x in v.values.items()])
 
 
@@ -113,7 +113,7 @@ def session_to_pb(s: Session) -> epb.Session:
 
 def phenotype_to_pb(p: Phenotype, units: Mapping[str, str]) -> epb.Phenotype:
     msg = epb.Phenotype(variant_id=p.variant.id, values=[
-        solver_pb2.ParameterValue(path=k, value=to_proto(v), unit=units.get(k, "")) for k, v in p.values.items()])
+        parameter_pb2.ParameterValue(path=k, value=to_proto(v), unit=units.get(k, "")) for k, v in p.values.items()])
     if p.mesh is not None:
         msg.mesh_glb.CopyFrom(parameter_pb2.Blob(media_type=p.mesh.media_type, data=p.mesh.data,
                                                  sha256=p.mesh.sha256, size_bytes=p.mesh.size_bytes))
