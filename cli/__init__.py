@@ -248,14 +248,14 @@ def cmd_log(args) -> int:  # noqa: ANN001
     with _client(args) as client:
         revisions = client.log(limit=args.limit, include_changes=args.changes)
     if args.json:
-        _show.print_json([{"revision": r.revision, "committed_at": r.committed_at.isoformat() + "Z",
+        _show.print_json([{"revision": r.revision, "commit_time": r.commit_time.isoformat() + "Z",
                            "author": r.author, "message": r.message, "change_set": r.change_set,
                            "change_count": r.change_count, "timings": r.timings,
                            **({"changes": [{"path": c.path, "old": c.old, "new": c.new, "unit": c.unit}
                                            for c in r.changes]} if args.changes else {})} for r in revisions])
         return 0
     _show.table("journal", ["revision", "committed (UTC)", "author", "message", "set", "changed", "slowest model"],
-                [[r.revision, r.committed_at.strftime("%Y-%m-%d %H:%M:%S"), r.author, r.message,
+                [[r.revision, r.commit_time.strftime("%Y-%m-%d %H:%M:%S"), r.author, r.message,
                   ", ".join(f"{p}={describe_value(v)}" for p, v in r.change_set.items()), r.change_count,
                   (lambda t: f"{t[0]} {t[1] * 1000:.0f} ms")(max(r.timings.items(), key=lambda kv: kv[1]))
                   if r.timings else ""] for r in revisions])
@@ -270,7 +270,7 @@ def cmd_diff(args) -> int:  # noqa: ANN001
     if args.json:
         _show.print_json([{"path": c.path, "old": c.old, "new": c.new, "unit": c.unit} for c in changes])
         return 0
-    _show.changes_table(changes, title=f"revision {args.from_revision} → {args.to_revision or 'head'}")
+    _show.changes_table(changes, title=f"revision {args.from_revision} → {'head' if args.to_revision is None else args.to_revision}")
     return 0
 
 
@@ -364,7 +364,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("model", nargs="?")
     p = add("get", cmd_get, "values of parameters (all, a model's, or given paths)", reads=True)
     p.add_argument("paths", nargs="*")
-    p.add_argument("--revision", type=int, default=0, help="a past revision (default: the head)")
+    p.add_argument("--revision", type=int, default=None, help="a past revision, 0 for the defaults (default: the head)")
     p.add_argument("-o", "--output", default="", help="write the one blob value to this file")
     p = add("set", cmd_set, "propagate a change set, e.g. form.b_pillar_scale=1.4 'glass.thickness=4.5 mm'",
             reads=True)
@@ -381,7 +381,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--changes", action="store_true", help="with every changed value")
     p = add("diff", cmd_diff, "values that differ between two revisions", reads=True)
     p.add_argument("from_revision", type=int)
-    p.add_argument("to_revision", type=int, nargs="?", default=0)
+    p.add_argument("to_revision", type=int, nargs="?", default=None)
     p = add("revert", cmd_revert, "restore the free inputs of a past revision, as a new revision")
     p.add_argument("revision", type=int)
     p.add_argument("--base", type=int, default=None)

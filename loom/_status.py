@@ -48,13 +48,17 @@ def code_of(exc: E.LoomError) -> grpc.StatusCode:
     return grpc.StatusCode.INTERNAL  # a LoomError of no finer kind: a failure of Loom itself
 
 
-def status_of(exc: E.LoomError) -> grpc.Status:
-    """A rich ``grpc.Status`` for ``exc`` (code, message, ErrorInfo)."""
+def status_proto(exc: E.LoomError) -> status_pb2.Status:
+    """A ``google.rpc.Status`` for ``exc``: code, message and one ErrorInfo (reason, domain, metadata)."""
     info = error_details_pb2.ErrorInfo(reason=exc.reason, domain=DOMAIN, metadata=exc.metadata)
     detail = any_pb2.Any()
     detail.Pack(info)
-    code = code_of(exc)
-    return rpc_status.to_status(status_pb2.Status(code=code.value[0], message=exc.message, details=[detail]))
+    return status_pb2.Status(code=code_of(exc).value[0], message=exc.message, details=[detail])
+
+
+def status_of(exc: E.LoomError) -> grpc.Status:
+    """A rich ``grpc.Status`` for ``exc`` (code, message, ErrorInfo)."""
+    return rpc_status.to_status(status_proto(exc))
 
 
 def abort(context: grpc.ServicerContext, exc: E.LoomError) -> None:
@@ -62,12 +66,7 @@ def abort(context: grpc.ServicerContext, exc: E.LoomError) -> None:
     context.abort_with_status(status_of(exc))
 
 
-def error_info(error: grpc.RpcError) -> error_details_pb2.ErrorInfo | None:
-    """The ErrorInfo detail of a failed call, if it has one."""
-    try:
-        status = rpc_status.from_call(error)  # type: ignore[arg-type]
-    except ValueError:
-        return None
+def _info_of(status: status_pb2.Status | None) -> error_details_pb2.ErrorInfo | None:
     if status is None:
         return None
     for detail in status.details:
@@ -78,6 +77,18 @@ def error_info(error: grpc.RpcError) -> error_details_pb2.ErrorInfo | None:
     return None
 
 
+def error_info(error: grpc.RpcError) -> error_details_pb2.ErrorInfo | None:
+    """The ErrorInfo detail of a failed call, if it has one."""
+    try:
+        status = rpc_status.from_call(error)  # type: ignore[arg-type]
+    except ValueError:
+        return None
+    return _info_of(status)
+
+
+_BY_CODE = {code.value[0]: code for code in grpc.StatusCode}
+
+
 def to_exception(error: grpc.RpcError, *, model: str = "") -> E.LoomError:
     """The Loom exception a failed call stands for.
 
@@ -86,7 +97,17 @@ def to_exception(error: grpc.RpcError, *, model: str = "") -> E.LoomError:
     """
     code = error.code()  # type: ignore[attr-defined]
     message = error.details() or code.name  # type: ignore[attr-defined]
-    info = error_info(error)
+    return _exception(code, message, error_info(error), model=model)
+
+
+def from_status(status: status_pb2.Status) -> E.LoomError:
+    """The Loom exception a ``google.rpc.Status`` (a Failed event) stands for."""
+    code = _BY_CODE.get(status.code, grpc.StatusCode.UNKNOWN)
+    return _exception(code, status.message or code.name, _info_of(status))
+
+
+def _exception(code: grpc.StatusCode, message: str, info: error_details_pb2.ErrorInfo | None, *,
+               model: str = "") -> E.LoomError:
     meta = dict(info.metadata) if info else {}
     cls = _BY_REASON.get(info.reason) if info else None
     who = meta.get("model", model)
@@ -103,7 +124,10 @@ def to_exception(error: grpc.RpcError, *, model: str = "") -> E.LoomError:
             return E.ValidationError([message])
         if model:
             return E.ModelError(model, message)
-        return E.LoomError(message)
+        exc = E.LoomError(message, metadata=meta)
+        if info and info.reason:
+            exc.reason = info.reason
+        return exc
     if issubclass(cls, E.ValidationError):
         problems = [meta[k] for k in sorted(meta, key=lambda k: int(k.split("_")[1])) if k.startswith("problem_")]
         return cls(problems or [message])

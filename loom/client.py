@@ -26,7 +26,7 @@ import grpc
 
 from . import codec
 from ._exceptions import LoomError, ModelTimeout, ModelUnavailable
-from ._status import to_exception
+from ._status import from_status, to_exception
 from .codec import from_proto, to_proto
 from .evaluation import ModelClient
 from .events import Committed, Event, Failed, LoopIteration, ModelFinished, ModelStarted, ValueChange
@@ -37,6 +37,8 @@ from .v1 import model_pb2, model_pb2_grpc, solver_pb2, solver_pb2_grpc
 
 #: Seconds a call to the solver may take unless the caller says otherwise.
 DEFAULT_TIMEOUT = 120.0
+#: Revisions asked for per page when reading the journal.
+LOG_PAGE = 1000
 MAX_MESSAGE_BYTES = 256 * 1024 * 1024
 CHANNEL_OPTIONS = [
     ("grpc.max_send_message_length", MAX_MESSAGE_BYTES),
@@ -143,7 +145,7 @@ class Revision:
     """A committed revision as the solver reports it."""
 
     revision: int
-    committed_at: datetime
+    commit_time: datetime
     author: str
     message: str
     change_set: dict[str, Any]
@@ -210,27 +212,24 @@ def event_from_proto(event: solver_pb2.PropagateResponse) -> Event:
         return ModelStarted(event.model_started.model, event.model_started.iteration)
     if kind == "model_finished":
         e = event.model_finished
-        return ModelFinished(e.model, e.seconds, e.iteration,
+        return ModelFinished(e.model, e.duration.ToNanoseconds() / 1e9, e.iteration,
                              tuple((p.path, from_proto(p.value), p.unit) for p in e.changed_outputs))
     if kind == "loop_iteration":
         e = event.loop_iteration
         return LoopIteration(tuple(e.models), e.iteration, e.residual, e.relaxation)
     if kind == "committed":
         e = event.committed
-        return Committed(e.revision, e.dry_run, tuple(_change_from_proto(c) for c in e.changes), e.seconds,
-                         tuple(e.evaluated_models))
-    e = event.failed
-    error = LoomError(e.message, metadata=dict(e.metadata))
-    error.reason = e.reason or error.reason
-    return Failed(error)
+        return Committed(e.revision, e.dry_run, tuple(_change_from_proto(c) for c in e.changes),
+                         e.duration.ToNanoseconds() / 1e9, tuple(e.evaluated_models))
+    return Failed(from_status(event.failed))
 
 
 def _revision_from_proto(r: solver_pb2.RevisionInfo) -> Revision:
     return Revision(
-        revision=r.revision, committed_at=r.committed_at.ToDatetime(), author=r.author, message=r.message,
+        revision=r.revision, commit_time=r.commit_time.ToDatetime(), author=r.author, message=r.message,
         change_set={c.path: from_proto(c.value) for c in r.change_set},
         changes=[_change_from_proto(c) for c in r.changes],
-        timings={t.model: t.seconds for t in r.timings}, change_count=r.change_count,
+        timings={t.model: t.duration.ToNanoseconds() / 1e9 for t in r.timings}, change_count=r.change_count,
     )
 
 
@@ -277,30 +276,50 @@ class SolverClient:
     def head(self) -> int:
         return self.describe(refresh=True).head_revision
 
-    def get_values(self, paths: Sequence[str] = (), *, revision: int = 0,
+    def get_values(self, paths: Sequence[str] = (), *, revision: int | None = None,
                    blob_data: bool = False) -> tuple[int, dict[str, tuple[Any, str]]]:
-        """(revision, {path: (value, unit)})."""
-        r = self._call(self._stub.GetValues, solver_pb2.GetValuesRequest(
-            paths=list(paths), revision=revision, include_blob_data=blob_data))
+        """(revision, {path: (value, unit)}) at the head, or at ``revision`` (0: the defaults)."""
+        request = solver_pb2.GetValuesRequest(
+            paths=list(paths), blob_view=solver_pb2.BLOB_VIEW_FULL if blob_data else solver_pb2.BLOB_VIEW_BASIC)
+        if revision is not None:
+            request.revision = revision
+        r = self._call(self._stub.GetValues, request)
         return r.revision, {v.path: (from_proto(v.value), v.unit) for v in r.values}
 
-    def get(self, paths: Sequence[str] = (), *, revision: int = 0, blob_data: bool = False) -> dict[str, Any]:
+    def get(self, paths: Sequence[str] = (), *, revision: int | None = None,
+            blob_data: bool = False) -> dict[str, Any]:
         """{path: value} in each parameter's unit, at the head or at ``revision``."""
         return {p: v for p, (v, _) in self.get_values(paths, revision=revision, blob_data=blob_data)[1].items()}
 
     def log(self, *, limit: int = 0, include_changes: bool = False) -> list[Revision]:
-        r = self._call(self._stub.ListRevisions, solver_pb2.ListRevisionsRequest(
-            limit=limit, include_changes=include_changes))
-        return [_revision_from_proto(x) for x in r.revisions]
+        """The journal, newest first: at most ``limit`` revisions (0: all), read a page at a time."""
+        out: list[Revision] = []
+        token = ""
+        view = solver_pb2.REVISION_VIEW_FULL if include_changes else solver_pb2.REVISION_VIEW_BASIC
+        while True:
+            want = min(limit - len(out), LOG_PAGE) if limit else LOG_PAGE
+            r = self._call(self._stub.ListRevisions, solver_pb2.ListRevisionsRequest(
+                page_size=want, page_token=token, view=view))
+            out.extend(_revision_from_proto(x) for x in r.revisions)
+            token = r.next_page_token
+            if not token or (limit and len(out) >= limit):
+                return out
 
-    def diff(self, from_revision: int, to_revision: int = 0) -> list[ValueChange]:
-        r = self._call(self._stub.DiffRevisions, solver_pb2.DiffRevisionsRequest(
-            from_revision=from_revision, to_revision=to_revision))
+    def diff(self, from_revision: int, to_revision: int | None = None) -> list[ValueChange]:
+        """Every value that differs from ``from_revision`` (0: the defaults) to ``to_revision`` (None: the head)."""
+        request = solver_pb2.DiffRevisionsRequest(from_revision=from_revision)
+        if to_revision is not None:
+            request.to_revision = to_revision
+        r = self._call(self._stub.DiffRevisions, request)
         return [_change_from_proto(c) for c in r.changes]
 
-    def watch(self, after_revision: int = -1) -> Iterator[Revision]:
-        """Revisions as they commit; iterate in a thread, cancel with ``close()``."""
-        stream = self._stub.WatchRevisions(solver_pb2.WatchRevisionsRequest(after_revision=after_revision))
+    def watch(self, after_revision: int | None = None) -> Iterator[Revision]:
+        """Revisions as they commit (after ``after_revision``; None: only new ones); iterate in a thread,
+        cancel with ``close()``."""
+        request = solver_pb2.WatchRevisionsRequest()
+        if after_revision is not None:
+            request.after_revision = after_revision
+        stream = self._stub.WatchRevisions(request)
         try:
             for r in stream:
                 yield _revision_from_proto(r.revision)
@@ -355,7 +374,8 @@ class SolverClient:
         """
         request = solver_pb2.PropagateRequest(
             changes=[self.change(p, v) for p, v in changes.items()], dry_run=dry_run, author=author,
-            message=message, summary_only=on_event is None, outputs=list(outputs))
+            message=message, outputs=list(outputs),
+            event_view=solver_pb2.EVENT_VIEW_RESULT if on_event is None else solver_pb2.EVENT_VIEW_PROGRESS)
         if base_revision is not None:
             request.base_revision = base_revision
         events: list[Event] = []

@@ -514,15 +514,15 @@ class Journal:
             return _records(conn, n, n, include_changes=True, blob_data=blob_data)[0]
 
     def revisions(self, *, limit: int = 0, include_changes: bool = False,
-                  blob_data: bool = False) -> list[RevisionRecord]:
-        """The revisions, newest first; at most ``limit`` of them (0: all).
+                  blob_data: bool = False, upto: int | None = None) -> list[RevisionRecord]:
+        """The revisions, newest first, from ``upto`` (the head when None) down; at most ``limit`` (0: all).
 
         Without ``include_changes`` each record's ``changes`` is empty and only
         ``change_count`` says how many there were.
         """
         with self._snapshot() as conn:
-            head = _head(conn)
-            if head == 0:
+            head = _head(conn) if upto is None else min(upto, _head(conn))
+            if head <= 0:
                 return []
             low = max(1, head - limit + 1) if limit > 0 else 1
             return _records(conn, low, head, include_changes=include_changes, blob_data=blob_data)[::-1]

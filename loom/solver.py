@@ -149,11 +149,14 @@ class Engine:
         return self._run({}, seeds=seeds, force=missing, dry_run=False, base_revision=None,
                          author="loom", message="initial solve", emit=emit)
 
-    def values(self, paths: Iterable[str] = (), *, revision: int = 0) -> tuple[int, dict[str, Any]]:
-        """(revision, {path: value}) for ``paths`` (a bare model name means all its parameters)."""
+    def values(self, paths: Iterable[str] = (), *, revision: int | None = None) -> tuple[int, dict[str, Any]]:
+        """(revision, {path: value}) for ``paths`` (a bare model name means all its parameters).
+
+        At the head when ``revision`` is None; revision 0 is every input's default.
+        """
         wanted = self._resolve_paths(paths)
         head, state = self._current  # one pair: the values and the revision they belong to
-        if revision and revision != head:
+        if revision is not None and revision != head:
             state = self.state_at(revision)
         else:
             revision = head

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import enum
 import hashlib
+import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -119,6 +120,29 @@ class Interface:
     def outputs(self) -> tuple[ParameterSpec, ...]:
         return self._outputs  # type: ignore[attr-defined]
 
+    @property
+    def fingerprint(self) -> str:
+        """Lower-case hex SHA-256 of the interface in a canonical form: equal for equal interfaces, whichever
+        host described it; the journal records it with every revision the model took part in."""
+        cached = self.__dict__.get("_fingerprint")
+        if cached is None:
+            cached = hashlib.sha256(json.dumps(self.canonical(), sort_keys=True, separators=(",", ":"),
+                                               default=_canonical_value).encode()).hexdigest()
+            object.__setattr__(self, "_fingerprint", cached)
+        return cached
+
+    def canonical(self) -> dict[str, Any]:
+        """The interface as plain JSON-able data (what :attr:`fingerprint` hashes)."""
+        return {
+            "name": self.name, "version": self.version, "description": self.description,
+            "parameters": [{
+                "name": p.name, "type": p.type.name, "causality": p.causality.name, "unit": p.unit,
+                "minimum": p.minimum, "maximum": p.maximum, "choices": list(p.choices), "shape": list(p.shape),
+                "default": p.default, "description": p.description, "media_type": p.media_type,
+            } for p in self.parameters],
+            "dependencies": {o: list(i) for o, i in sorted(self.dependencies.items())},
+        }
+
     def depends_on(self, output: str) -> tuple[str, ...]:
         """The inputs ``output`` depends on; every input when the model did not say."""
         deps = self.dependencies.get(output)
@@ -128,3 +152,13 @@ class Interface:
         """The outputs that depend on any of ``inputs``."""
         changed = set(inputs)
         return {o.name for o in self.outputs if changed.intersection(self.depends_on(o.name))}
+
+
+def _canonical_value(value: Any) -> Any:
+    """Defaults that JSON does not know: arrays as nested lists, blobs by media type and hash."""
+    if isinstance(value, Blob):
+        return {"media_type": value.media_type, "sha256": value.sha256}
+    tolist = getattr(value, "tolist", None)
+    if tolist is not None:
+        return tolist()
+    raise TypeError(f"cannot fingerprint a default of type {type(value).__name__}")

@@ -24,10 +24,11 @@ from pathlib import Path
 from typing import Any
 
 import grpc
+from google.protobuf import duration_pb2
 
 from loom import codec
 from loom._exceptions import LoomError, ModelTimeout, ModelUnavailable
-from loom._status import code_of
+from loom._status import status_proto
 from loom.client import GrpcModelClient, ReplicatedModelClient
 from loom.codec import from_proto, to_proto
 from loom.evaluation import ModelClient
@@ -40,6 +41,7 @@ from loom.v1 import parameter_pb2 as pb
 from loom.v1 import solver_pb2 as spb
 from loom.v1 import solver_pb2_grpc
 
+from ._pages import revision_page
 from ._rpc import rpc
 from ._server import add_common_flags, configure_logging, create_server, env_default, serve_until_signalled
 
@@ -64,27 +66,33 @@ def change_to_proto(change: ValueChange, type: ValueType | None = None) -> spb.V
     return msg
 
 
+def duration(seconds: float) -> duration_pb2.Duration:
+    d = duration_pb2.Duration()
+    d.FromNanoseconds(round(seconds * 1e9))
+    return d
+
+
+def committed_to_proto(engine: Engine, c: Committed) -> spb.PropagateResponse:
+    return spb.PropagateResponse(committed=spb.Committed(
+        revision=c.revision, dry_run=c.dry_run, duration=duration(c.seconds), evaluated_models=list(c.evaluated_models),
+        changes=[change_to_proto(x, engine.spec(x.path).type) for x in c.changes]))
+
+
 def event_to_proto(engine: Engine, event: Event) -> spb.PropagateResponse:
     """The wire form of one engine event."""
     if isinstance(event, ModelStarted):
         return spb.PropagateResponse(model_started=spb.ModelStarted(model=event.model, iteration=event.iteration))
     if isinstance(event, ModelFinished):
         return spb.PropagateResponse(model_finished=spb.ModelFinished(
-            model=event.model, seconds=event.seconds, iteration=event.iteration,
+            model=event.model, duration=duration(event.seconds), iteration=event.iteration,
             changed_outputs=[value_to_proto(engine, p, v) for p, v, _ in event.changed]))
     if isinstance(event, LoopIteration):
         return spb.PropagateResponse(loop_iteration=spb.LoopIteration(
             models=list(event.models), iteration=event.iteration, residual=event.residual,
             relaxation=event.relaxation))
     if isinstance(event, Committed):
-        return spb.PropagateResponse(committed=spb.Committed(
-            revision=event.revision, dry_run=event.dry_run, seconds=event.seconds,
-            evaluated_models=list(event.evaluated_models),
-            changes=[change_to_proto(c, engine.spec(c.path).type) for c in event.changes]))
-    err = event.error
-    return spb.PropagateResponse(failed=spb.Failed(
-        code=code_of(err).value[0], message=err.message, reason=err.reason, model=getattr(err, "model", ""),
-        metadata=err.metadata))
+        return committed_to_proto(engine, event)
+    return spb.PropagateResponse(failed=status_proto(event.error))
 
 
 def _changes_from_proto(changes) -> list[Change]:  # noqa: ANN001
@@ -100,11 +108,11 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
     def _revision_info(self, record, *, include_changes: bool) -> spb.RevisionInfo:  # noqa: ANN001
         info = spb.RevisionInfo(revision=record.revision, author=record.author, message=record.message,
                                 change_count=record.change_count)
-        info.committed_at.FromDatetime(record.committed_at)
+        info.commit_time.FromDatetime(record.committed_at)
         for c in record.change_set:  # the journal kept each value's kind, also of parameters gone since
             info.change_set.add(path=c.path, value=to_proto(c.value, c.type, blob_data=False), unit=c.unit)
         for t in record.timings:
-            info.timings.add(model=t.model, seconds=t.seconds, evaluations=t.evaluations)
+            info.timings.add(model=t.model, duration=duration(t.seconds), evaluations=t.evaluations)
         if include_changes:
             project = self.engine.project
             info.changes.extend(change_to_proto(ValueChange(c.path, c.old, c.new, project.spec(c.path).unit),
@@ -124,21 +132,24 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
                                   replica_addresses=getattr(e.clients[name], "address", "").split(",")
                                   if isinstance(e.clients[name], ReplicatedModelClient) else [],
                                   interface=codec.interface_to_proto(p.interfaces[name]),
-                                  run=p.project.models[name].run or "")
+                                  run=p.project.models[name].run or "",
+                                  fingerprint=p.interfaces[name].fingerprint)
                     for name in p.project.models],
             connections=[spb.Connection(target=c.target, sources=list(c.sources),
                                         expression=c.expression_text or c.sources[0], scale=c.scale,
                                         offset=c.offset, line=c.line or 0) for c in p.connections],
             loops=[spb.Loop(models=list(lp)) for lp in e.loops],
             settings=spb.SolverSettings(tolerance=s.tolerance, max_iterations=s.max_iterations, aitken=s.aitken,
-                                        model_timeout_seconds=s.model_timeout, max_relaxation=s.max_relaxation),
+                                        model_timeout=duration(s.model_timeout), max_relaxation=s.max_relaxation),
         )
 
     @rpc
     def GetValues(self, request, context):  # noqa: N802, ANN001
-        revision, values = self.engine.values(request.paths, revision=request.revision)
+        at = request.revision if request.HasField("revision") else None
+        revision, values = self.engine.values(request.paths, revision=at)
+        full = request.blob_view == spb.BLOB_VIEW_FULL
         return spb.GetValuesResponse(revision=revision, values=[
-            value_to_proto(self.engine, p, v, blob_data=request.include_blob_data) for p, v in values.items()])
+            value_to_proto(self.engine, p, v, blob_data=full) for p, v in values.items()])
 
     @rpc
     def Propagate(self, request, context):  # noqa: N802, ANN001
@@ -147,12 +158,10 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
         options = dict(dry_run=request.dry_run, author=request.author or context.peer(), message=request.message,
                        base_revision=request.base_revision if request.HasField("base_revision") else None,
                        outputs=list(request.outputs))
-        if request.summary_only:  # no progress to stream: run on this RPC's own thread
-            outcome = engine.propagate(changes, **options)
-            yield spb.PropagateResponse(committed=spb.Committed(
-                revision=outcome.revision, dry_run=outcome.dry_run, seconds=outcome.seconds,
-                evaluated_models=outcome.evaluated,
-                changes=[change_to_proto(c, engine.spec(c.path).type) for c in outcome.changes]))
+        if request.event_view != spb.EVENT_VIEW_PROGRESS:  # only the result: run on this RPC's own thread
+            last: list[Committed] = []
+            engine.propagate(changes, emit=lambda e: last.append(e) if isinstance(e, Committed) else None, **options)
+            yield committed_to_proto(engine, last[-1])
             return
         events: queue.Queue = queue.Queue()
         failure: list[Exception] = []
@@ -173,7 +182,7 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
 
     @rpc
     def WatchRevisions(self, request, context):  # noqa: N802, ANN001
-        last = request.after_revision if request.after_revision >= 0 else self.engine.head
+        last = request.after_revision if request.HasField("after_revision") else self.engine.head
         while context.is_active():
             head = self.engine.wait_for_revision(last, timeout=1.0)
             while last < head and context.is_active():
@@ -183,14 +192,19 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
 
     @rpc
     def ListRevisions(self, request, context):  # noqa: N802, ANN001
-        records = self.engine.journal.revisions(limit=request.limit, include_changes=request.include_changes)
-        return spb.ListRevisionsResponse(revisions=[
-            self._revision_info(r, include_changes=request.include_changes) for r in records])
+        full = request.view == spb.REVISION_VIEW_FULL
+        page = revision_page(self.engine, request.page_size, request.page_token)
+        records = self.engine.journal.revisions(limit=page.size, include_changes=full, upto=page.upto) \
+            if page.upto >= 1 else []
+        oldest = records[-1].revision if records else 1
+        return spb.ListRevisionsResponse(
+            revisions=[self._revision_info(r, include_changes=full) for r in records],
+            next_page_token=page.token_after(oldest) if oldest > 1 else "")
 
     @rpc
     def DiffRevisions(self, request, context):  # noqa: N802, ANN001
         e = self.engine
-        changes = e.diff(request.from_revision, request.to_revision or e.head)
+        changes = e.diff(request.from_revision, request.to_revision if request.HasField("to_revision") else e.head)
         return spb.DiffRevisionsResponse(changes=[change_to_proto(c, e.spec(c.path).type) for c in changes])
 
     @rpc

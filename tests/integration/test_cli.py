@@ -159,6 +159,9 @@ def test_stock_grpc_tools_see_health_reflection_and_the_contract(up):
         assert ok.returncode == 0 and "SERVING" in ok.stdout + ok.stderr
     listed = subprocess.run([grpcurl, "-plaintext", run.solver, "list"], capture_output=True, text=True, timeout=30)
     assert "loom.v1.SolverService" in listed.stdout and "grpc.health.v1.Health" in listed.stdout
+    assert {"grpc.reflection.v1.ServerReflection", "grpc.reflection.v1alpha.ServerReflection"} <= set(
+        listed.stdout.split())
+    assert "loom.v1.SolverService" in _reflection_v1_services(run.solver)
     models = subprocess.run([grpcurl, "-plaintext", run.address("pump"), "list"], capture_output=True, text=True)
     assert "loom.v1.ModelService" in models.stdout
     described = subprocess.run([grpcurl, "-plaintext", run.solver, "loom.v1.SolverService/DescribeProject"],
@@ -173,3 +176,16 @@ def test_stock_grpc_tools_see_health_reflection_and_the_contract(up):
                                 run.address("pump"), "loom.v1.ModelService/EvaluateModel"],
                                capture_output=True, text=True, timeout=30)
     assert json.loads(evaluated.stdout)["outputs"]["head"]["real"] == pytest.approx(40 - 3.75e-5 * 100 ** 2)
+
+
+def _reflection_v1_services(address: str) -> list[str]:
+    """The services the v1 reflection service lists, asked over a raw channel (v1's messages are v1alpha's)."""
+    import grpc
+    from grpc_reflection.v1alpha import reflection_pb2
+
+    with grpc.insecure_channel(address) as channel:
+        call = channel.stream_stream("/grpc.reflection.v1.ServerReflection/ServerReflectionInfo",
+                                     request_serializer=reflection_pb2.ServerReflectionRequest.SerializeToString,
+                                     response_deserializer=reflection_pb2.ServerReflectionResponse.FromString)
+        replies = list(call(iter([reflection_pb2.ServerReflectionRequest(list_services="")]), timeout=10))
+    return [s.name for s in replies[0].list_services_response.service]

@@ -20,6 +20,7 @@ import time
 from concurrent import futures
 
 import grpc
+from google.protobuf import duration_pb2
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 
 from loom.v1 import model_pb2, model_pb2_grpc
@@ -91,7 +92,9 @@ class SumServicer(model_pb2_grpc.ModelServiceServicer):
         if problems:
             context.abort(grpc.StatusCode.INVALID_ARGUMENT, "; ".join(problems))
         outputs = evaluate(self.mode, values["a"], values["n"])
-        return model_pb2.EvaluateModelResponse(outputs=outputs, compute_seconds=time.perf_counter() - started)
+        spent = duration_pb2.Duration()
+        spent.FromNanoseconds(round((time.perf_counter() - started) * 1e9))
+        return model_pb2.EvaluateModelResponse(outputs=outputs, compute_duration=spent)
 
 
 def main() -> None:

@@ -114,7 +114,8 @@ function main() {
         return;
       }
       const outputs = evaluate(args.mode, values);
-      callback(null, { outputs, compute_seconds: Number(process.hrtime.bigint() - started) / 1e9 });
+      const nanos = process.hrtime.bigint() - started;
+      callback(null, { outputs, compute_duration: { seconds: Number(nanos / 1000000000n), nanos: Number(nanos % 1000000000n) } });
     },
   });
   server.addService(health.Health.service, {
