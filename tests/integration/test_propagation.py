@@ -199,3 +199,30 @@ def test_revisions_are_logged_diffed_reverted_and_watched(up):
     assert reverted.revision == 4
     assert run.client.get(["pump.head"])["pump.head"] == pytest.approx(operating_point()[0], rel=1e-9)
     assert run.client.get(["pump.shutoff_head"], revision=2)["pump.shutoff_head"] == 45.0
+
+
+def test_the_journal_is_listed_a_page_at_a_time_and_a_bad_token_is_named(up):
+    run = up(EXAMPLES / "pump" / "project.yaml")
+    for head in (41.0, 42.0, 43.0, 44.0):
+        run.client.propagate({"pump.shutoff_head": head})
+    assert run.client.head() == 5
+    with grpc.insecure_channel(run.solver) as channel:
+        stub = solver_pb2_grpc.SolverServiceStub(channel)
+        pages, token = [], ""
+        while True:
+            page = stub.ListRevisions(solver_pb2.ListRevisionsRequest(page_size=2, page_token=token))
+            pages.append([r.revision for r in page.revisions])
+            token = page.next_page_token
+            if not token:
+                break
+        assert pages == [[5, 4], [3, 2], [1]]
+        with pytest.raises(grpc.RpcError) as bad:
+            stub.ListRevisions(solver_pb2.ListRevisionsRequest(page_token="not-a-token"))
+        assert bad.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+        assert bad.value.details() == ("page_token: 'not-a-token' is not a page token of this list; pass the "
+                                       "next_page_token of the previous page, or none for the first")
+        with pytest.raises(grpc.RpcError) as negative:
+            stub.ListRevisions(solver_pb2.ListRevisionsRequest(page_size=-1))
+        assert negative.value.details() == "page_size: -1 is below the minimum 0"
+    assert [r.revision for r in run.client.log()] == [5, 4, 3, 2, 1]
+    assert [r.revision for r in run.client.log(limit=3)] == [5, 4, 3]
