@@ -10,28 +10,37 @@ transaction, so a reader sees all of it or none of it::
             change_set=[ChangeEntry("form.b_pillar_scale", 1.4)],
             changes=[ValueChangeEntry("form.b_pillar_scale", 1.0, 1.4),
                      ValueChangeEntry("glass.mass", 4.1, 4.6, unit="kg")],
+            models={"form": ModelStamp("2", "9f86d081884c7d65"), "glass": ModelStamp("1", "60303ae22b998861")},
             author="alice", message="taller B-pillar", base_revision=journal.head(),
         )
         journal.state()            # {"form.b_pillar_scale": 1.4, "glass.mass": 4.6}
         journal.diff(0, record.revision)
+        journal.models()           # {"form": ModelStamp("2", "9f86...", revision=1), ...}
 
 Values go in and come out as plain Python (``float``, ``int``, ``bool``, ``str``,
-``numpy.ndarray``, :class:`loom.Blob`) and are stored as serialized
-``loom.v1.Value`` messages, so the kind survives: give an entry ``type=ValueType.CHOICE``
-to store a choice rather than text, and read entries carry the kind they were
-stored with.  Blobs are content-addressed: their bytes are stored once, keyed by
-SHA-256, and value rows keep the hash only.
+``numpy.ndarray``, :class:`loom.Blob`) and are stored in the journal's own encoding
+(:mod:`loom._journal_encoding`: a kind tag and a payload), so the kind survives: give an
+entry ``type=ValueType.CHOICE`` to store a choice rather than text, and read entries
+carry the kind they were stored with.  Blobs are content-addressed: their bytes are
+stored once, keyed by the SHA-256 of the uncompressed bytes, compressed
+(:mod:`loom._blobstore`), and value rows keep the hash only.  :meth:`Journal.prune_blobs`
+drops the bytes of old blobs and keeps every value.
 
 Revisions are numbered 1, 2, 3 ... without gaps and are never changed once
-written: the schema refuses updates and deletes.  The schema and the durability
-tests are described in docs/journal.md.
+written: the schema refuses updates and deletes (pruning deletes blob bytes only,
+and records what it dropped).  The schema and the durability tests are described
+in docs/journal.md.  ``python -m loom.journal stats|prune JOURNAL`` runs the
+maintenance from a shell.
 """
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import json
+import re
 import sqlite3
+import sys
 import threading
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -40,17 +49,22 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+from . import _blobstore
 from ._exceptions import ConflictError, JournalError, NotFoundError, ValidationError
+from ._journal_encoding import EncodingError, decode, encode
 from .model import Blob, ValueType
-from .v1 import parameter_pb2 as pb
-from .values import from_proto, kind_of, same, to_proto
+from .values import same
 
-#: The schema this module writes, kept in ``PRAGMA user_version``.
-SCHEMA_VERSION = 1
+#: The schema this module writes, kept in ``PRAGMA user_version``.  Schema-1 files are
+#: migrated when opened.
+SCHEMA_VERSION = 2
 #: How long a connection waits for another process's write lock, in milliseconds.
 BUSY_TIMEOUT_MS = 10_000
 _EMPTY_SHA256 = hashlib.sha256(b"").hexdigest()
 _WHO = "journal"
+#: Stored as an old value: "the same as this path's previous new value" (never a value itself).
+_AS_BEFORE = b""
+_HEX = re.compile(r"[0-9a-f]*")
 
 _SCHEMA = tuple(statement.strip() for statement in """
 CREATE TABLE revisions (
@@ -63,8 +77,25 @@ CREATE TABLE revisions (
 CREATE TABLE blobs (
     sha256     TEXT    PRIMARY KEY,
     media_type TEXT    NOT NULL,
-    size_bytes INTEGER NOT NULL,
-    data       BLOB    NOT NULL
+    size_bytes INTEGER NOT NULL CHECK (size_bytes >= 0)
+);
+CREATE TABLE blob_bytes (
+    sha256 TEXT PRIMARY KEY REFERENCES blobs (sha256),
+    codec  TEXT NOT NULL,
+    data   BLOB NOT NULL
+);
+CREATE TABLE prunes (
+    prune          INTEGER PRIMARY KEY,
+    pruned_at      TEXT    NOT NULL,
+    head_revision  INTEGER NOT NULL,
+    keep_revisions INTEGER NOT NULL,
+    blob_count     INTEGER NOT NULL,
+    stored_bytes   INTEGER NOT NULL
+);
+CREATE TABLE pruned_blobs (
+    prune  INTEGER NOT NULL REFERENCES prunes (prune),
+    sha256 TEXT    NOT NULL REFERENCES blobs (sha256),
+    PRIMARY KEY (prune, sha256)
 );
 CREATE TABLE paths (
     id   INTEGER PRIMARY KEY,
@@ -98,32 +129,65 @@ CREATE TABLE timings (
     evaluations INTEGER NOT NULL,
     PRIMARY KEY (revision, position)
 );
+CREATE INDEX timings_by_model ON timings (model, revision);
 CREATE TABLE model_versions (
-    revision INTEGER NOT NULL REFERENCES revisions (revision),
-    model    TEXT    NOT NULL,
-    version  TEXT    NOT NULL,
+    revision    INTEGER NOT NULL REFERENCES revisions (revision),
+    model       TEXT    NOT NULL,
+    version     TEXT    NOT NULL,
+    fingerprint TEXT    NOT NULL,
     PRIMARY KEY (revision, model)
 );
+CREATE INDEX model_versions_by_model ON model_versions (model, revision);
 CREATE TRIGGER revisions_without_gaps BEFORE INSERT ON revisions
 WHEN NEW.revision IS NOT (SELECT coalesce(max(revision), 0) + 1 FROM revisions)
-BEGIN SELECT RAISE(ABORT, 'journal: revision numbers must follow each other without gaps'); END
+BEGIN SELECT RAISE(ABORT, 'journal: revision numbers must follow each other without gaps'); END;
+CREATE TRIGGER blob_bytes_no_update BEFORE UPDATE ON blob_bytes
+BEGIN SELECT RAISE(ABORT, 'journal: blob_bytes are never changed, only pruned'); END;
+CREATE TRIGGER blob_bytes_deleted_by_pruning_only BEFORE DELETE ON blob_bytes
+WHEN NOT EXISTS (SELECT 1 FROM pruned_blobs
+                 WHERE sha256 = OLD.sha256 AND prune = (SELECT max(prune) FROM prunes))
+BEGIN SELECT RAISE(ABORT, 'journal: blob_bytes are deleted only by pruning, which records them first'); END
 """.split(";\n"))
-_APPEND_ONLY = ("revisions", "value_changes", "change_sets", "timings", "model_versions", "blobs")
+#: Tables that refuse every update and delete.  ``blob_bytes`` refuses updates, and
+#: deletes of rows the latest prune did not list in ``pruned_blobs``.
+_APPEND_ONLY = ("revisions", "paths", "value_changes", "change_sets", "timings", "model_versions", "blobs",
+                "prunes", "pruned_blobs")
 
 # The latest row of every path at or before :n, one index seek per path.
 _STATE_SQL = """
-SELECT p.path, v.unit, v.new_value, b.data
+SELECT p.path, v.revision, v.unit, v.new_value, v.new_blob, b.codec, b.data
 FROM paths AS p
 JOIN value_changes AS v
   ON v.path_id = p.id
  AND v.revision = (SELECT max(w.revision) FROM value_changes AS w
                    WHERE w.path_id = p.id AND w.revision <= :n)
-LEFT JOIN blobs AS b ON :blob_data AND b.sha256 = v.new_blob
+LEFT JOIN blob_bytes AS b ON :blob_data AND b.sha256 = v.new_blob
 {where}
 ORDER BY p.path
 """
 
+# The stamp in force of every model at or before :n.
+_STAMPS_SQL = """
+SELECT s.model, s.version, s.fingerprint,
+       max(s.revision, coalesce((SELECT max(t.revision) FROM timings AS t
+                                 WHERE t.model = s.model AND t.revision <= :n), 0))
+FROM model_versions AS s
+JOIN (SELECT model, max(revision) AS revision FROM model_versions WHERE revision <= :n GROUP BY model) AS last
+  ON last.model = s.model AND last.revision = s.revision
+ORDER BY s.model
+"""
 
+# Every blob a prune keeps: those of the head state and of the revisions after :low.
+_KEPT_BLOBS_SQL = """
+SELECT new_blob FROM value_changes WHERE revision > :low AND new_blob IS NOT NULL
+UNION SELECT old_blob FROM value_changes WHERE revision > :low AND old_blob IS NOT NULL
+UNION SELECT blob FROM change_sets WHERE revision > :low AND blob IS NOT NULL
+UNION SELECT v.new_blob FROM paths AS p
+      JOIN value_changes AS v
+        ON v.path_id = p.id
+       AND v.revision = (SELECT max(w.revision) FROM value_changes AS w WHERE w.path_id = p.id)
+      WHERE v.new_blob IS NOT NULL
+"""
 
 
 # -- records ---------------------------------------------------------------------
@@ -185,6 +249,21 @@ class TimingEntry:
     evaluations: int = 1
 
 
+@dataclass(frozen=True)
+class ModelStamp:
+    """Which model computed: its version and the fingerprint of its interface.
+
+    ``fingerprint`` is a lowercase hexadecimal hash the caller computes (the solver:
+    a hash of the model's DescribeModel answer); empty when unknown.  ``revision`` is
+    filled in on reading: the last revision, at or before the one asked about, that
+    evaluated the model or recorded its stamp.  It is ignored when committing.
+    """
+
+    version: str
+    fingerprint: str = ""
+    revision: int = 0
+
+
 @dataclass(frozen=True, eq=False)
 class RevisionRecord:
     """A committed revision as the journal keeps it.
@@ -201,8 +280,80 @@ class RevisionRecord:
     changes: tuple[ValueChangeEntry, ...]
     timings: tuple[TimingEntry, ...]
     change_count: int
-    #: model name -> the version it published, when the solver recorded it.
+    #: model name -> the version it published, for every model with a stamp in :attr:`models`.
     model_versions: Mapping[str, str] = field(default_factory=dict)
+    #: model name -> the stamp in force, for the models this revision evaluated (its timings)
+    #: and those whose stamp it recorded; each stamp's ``revision`` is this one.
+    models: Mapping[str, ModelStamp] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class BlobStats:
+    """The blobs of one media type in a journal."""
+
+    #: distinct blobs ever committed, and their bytes uncompressed
+    count: int
+    size_bytes: int
+    #: those whose bytes the journal still holds (not pruned): their bytes uncompressed, and stored
+    held: int
+    held_bytes: int
+    stored_bytes: int
+
+    @property
+    def ratio(self) -> float:
+        """Uncompressed over stored bytes of the held blobs (1.0 when there are none)."""
+        return self.held_bytes / self.stored_bytes if self.stored_bytes else 1.0
+
+
+@dataclass(frozen=True)
+class JournalStats:
+    """What a journal holds and what it takes on disk."""
+
+    revisions: int
+    #: bytes of the pages in use (what the file needs; pages freed by a prune excluded), and of the whole file
+    used_bytes: int
+    file_bytes: int
+    #: bytes of the stored values (value changes and change sets), blobs' bytes excluded
+    value_bytes: int
+    #: media type -> its blobs
+    blobs: Mapping[str, BlobStats]
+    #: how many prunes have dropped blob bytes
+    prunes: int
+
+    @property
+    def bytes_per_revision(self) -> float:
+        """Used bytes over revisions (0.0 for an empty journal)."""
+        return self.used_bytes / self.revisions if self.revisions else 0.0
+
+
+@dataclass(frozen=True)
+class PruneReport:
+    """What :meth:`Journal.prune_blobs` dropped."""
+
+    #: the prune's number in the journal (0: nothing was dropped, nothing recorded)
+    prune: int
+    head_revision: int
+    keep_revisions: int
+    #: blobs whose bytes were dropped, and the stored (compressed) bytes they took
+    blob_count: int
+    stored_bytes: int
+    #: blobs whose bytes the journal still holds
+    held: int
+
+
+class PrunedBlobError(NotFoundError):
+    """A blob's bytes were asked for, but :meth:`Journal.prune_blobs` dropped them."""
+
+    reason = "BLOB_PRUNED"
+
+    def __init__(self, sha256: str, path: str, revision: int) -> None:
+        super().__init__(
+            f"{_WHO}: blob {sha256} of {path} at revision {revision} was pruned; the journal keeps its hash, "
+            f"media type and size, not its bytes",
+            metadata={"sha256": sha256, "path": path, "revision": str(revision)})
+        self.sha256 = sha256
+        self.path = path
+        self.revision = revision
 
 
 # -- encoding --------------------------------------------------------------------
@@ -220,13 +371,8 @@ def _encode(value: Any, type: ValueType | None, path: str, what: str,
     A blob with data goes into ``blobs`` (by hash); one given by hash only goes
     into ``refs`` (hash -> path), to be found in the journal when committing.
     """
-    try:
-        message = to_proto(value, type, blob_data=False)
-    except (TypeError, ValueError) as exc:
-        problems.append(f"{path}: {what} {value!r} cannot be stored: {exc}")
-        return None
     sha: str | None = None
-    if isinstance(value, Blob):
+    if isinstance(value, Blob) and type is not ValueType.CHOICE:
         sha = value.sha256
         if value.data or sha == _EMPTY_SHA256:
             if value.digest:  # both given: they must agree (without a digest, sha256 was just computed)
@@ -235,18 +381,44 @@ def _encode(value: Any, type: ValueType | None, path: str, what: str,
                     problems.append(
                         f"{path}: {what} blob claims sha256 {sha[:12]}, but its data hashes to {actual[:12]}")
                     return None
+    try:
+        stored = encode(value, type, sha256=sha)
+    except (TypeError, ValueError) as exc:
+        problems.append(f"{path}: {what} {value!r} cannot be stored: {exc}")
+        return None
+    if sha is not None:
+        if value.data or sha == _EMPTY_SHA256:
             blobs.setdefault(sha, value)
         else:
             refs.setdefault(sha, path)
-    return _Encoded(message.SerializeToString(), sha, value)
+    return _Encoded(stored, sha, value)
 
 
-def _decode(raw: bytes, data: bytes | None) -> tuple[Any, ValueType | None]:
-    message = pb.Value.FromString(raw)
-    value = from_proto(message)
-    if isinstance(value, Blob) and data is not None:
-        value = Blob(value.media_type, bytes(data), digest=value.sha256, size=len(data))
-    return value, kind_of(message)
+def _check_blob(sha: str, data: bytes) -> None:
+    actual = hashlib.sha256(data).hexdigest()
+    if actual != sha:
+        raise JournalError(f"{_WHO}: blob {sha} reads back as bytes with sha256 {actual}; the file is damaged",
+                           metadata={"sha256": sha})
+
+
+def _value(raw: bytes, *, sha: str | None, codec: str | None, data: bytes | None, blob_data: bool,
+           path: str, revision: int) -> tuple[Any, ValueType]:
+    """A stored value, with its blob's bytes put back when ``blob_data``."""
+    try:
+        value, kind = decode(raw)
+    except EncodingError as exc:
+        raise JournalError(f"{_WHO}: the value of {path} at revision {revision} cannot be read: {exc}") from exc
+    if blob_data and isinstance(value, Blob) and sha is not None:
+        if codec is None:
+            raise PrunedBlobError(sha, path, revision)
+        try:
+            content = _blobstore.unpack(codec, data or b"")
+        except _blobstore.CodecError as exc:
+            raise JournalError(f"{_WHO}: blob {sha} of {path} cannot be read: {exc}",
+                               metadata={"sha256": sha}) from exc
+        _check_blob(sha, content)
+        value = Blob(value.media_type, content, digest=sha, size=len(content))
+    return value, kind
 
 
 def _as_timings(timings: Iterable[TimingEntry | tuple[Any, ...]] | Mapping[str, Any]) -> list[TimingEntry]:
@@ -263,6 +435,63 @@ def _timestamp(text: str) -> datetime:
     return datetime.fromisoformat(text)
 
 
+# -- model stamps ----------------------------------------------------------------
+@dataclass(frozen=True)
+class _Stamps:
+    """The stamps in force at ``revision`` (never changed once made), and what the last commit passed."""
+
+    revision: int
+    current: Mapping[str, tuple[str, str]]
+    last_versions: Mapping[str, Any]
+    last_models: Mapping[str, Any]
+
+
+def _load_stamps(conn: sqlite3.Connection, n: int) -> _Stamps:
+    current = {model: (version, fingerprint)
+               for model, version, fingerprint, _ in conn.execute(_STAMPS_SQL, {"n": n})}
+    return _Stamps(n, current, {}, {})
+
+
+def _stamp_key(stamp: Any) -> tuple[Any, Any] | None:
+    if isinstance(stamp, ModelStamp):
+        return stamp.version, stamp.fingerprint
+    if isinstance(stamp, str):
+        return stamp, ""
+    if isinstance(stamp, tuple) and len(stamp) == 2:
+        return stamp
+    return None
+
+
+def _changed_stamps(stamps: _Stamps, versions: Mapping[str, Any], models: Mapping[str, Any],
+                    problems: list[str]) -> dict[str, tuple[str, str]]:
+    """The stamps given that differ from those in force: only those are stored.
+
+    Passing the same mappings as the last commit is one dictionary comparison; else
+    the work is one lookup per model given.
+    """
+    if versions == stamps.last_versions and models == stamps.last_models:
+        return {}
+    changed: dict[str, tuple[str, str]] = {}
+    for model in sorted(versions.keys() & models.keys()):
+        problems.append(f"{model}: a stamp is given both in model_versions and in models")
+    for given, is_version in ((versions, True), (models, False)):
+        for model, stamp in given.items():
+            key = (str(stamp), "") if is_version else _stamp_key(stamp)
+            if key is not None and stamps.current.get(model) == key:
+                continue
+            if not isinstance(model, str) or not model:
+                problems.append(f"{_WHO}: a model stamp has no model name ({model!r})")
+            elif key is None:
+                problems.append(f"{model}: {stamp!r} is not a stamp (a ModelStamp, or (version, fingerprint))")
+            elif not isinstance(key[0], str) or not key[0]:
+                problems.append(f"{model}: the version must be non-empty text, not {key[0]!r}")
+            elif not isinstance(key[1], str) or not _HEX.fullmatch(key[1]):
+                problems.append(f"{model}: fingerprint {key[1]!r} is not a lowercase hexadecimal string")
+            else:
+                changed[model] = key
+    return changed
+
+
 # -- the journal -----------------------------------------------------------------
 class Journal:
     """A durable, append-only record of revisions in one SQLite file.
@@ -270,7 +499,8 @@ class Journal:
     Safe to share between threads: commits are serialised by a lock (and, across
     processes, by SQLite's write lock), and each thread reads through its own
     connection inside a read transaction, so it sees a consistent snapshot.
-    The path must be a file; its parent directories are created.
+    The path must be a file; its parent directories are created.  A schema-1
+    file is migrated to schema 2 when opened, in one transaction.
     """
 
     def __init__(self, path: Path | str) -> None:
@@ -280,6 +510,7 @@ class Journal:
         self._local = threading.local()
         self._connections: list[sqlite3.Connection] = []
         self._closed = False
+        self._stamps: _Stamps | None = None
         self._writer = self._connect()
         try:
             self._create_or_check_schema()
@@ -312,6 +543,8 @@ class Journal:
         conn = self._writer
         with self._lock:
             try:
+                if conn.execute("PRAGMA user_version").fetchone()[0] == 1:
+                    self._migrate_from_1()
                 conn.execute("BEGIN IMMEDIATE")
                 version = conn.execute("PRAGMA user_version").fetchone()[0]
                 if version == 0:
@@ -319,13 +552,7 @@ class Journal:
                     if tables:
                         conn.execute("ROLLBACK")
                         raise JournalError(f"{_WHO}: {self.path} is an SQLite database, but not a journal")
-                    for statement in _SCHEMA:
-                        conn.execute(statement)
-                    for table in _APPEND_ONLY:
-                        for op in ("UPDATE", "DELETE"):
-                            conn.execute(
-                                f"CREATE TRIGGER {table}_no_{op.lower()} BEFORE {op} ON {table} "
-                                f"BEGIN SELECT RAISE(ABORT, 'journal: {table} are append-only'); END")
+                    _create_schema(conn)
                     conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
                 elif version != SCHEMA_VERSION:
                     conn.execute("ROLLBACK")
@@ -336,6 +563,33 @@ class Journal:
                 if conn.in_transaction:
                     conn.execute("ROLLBACK")
                 raise JournalError(f"{_WHO}: {self.path} is not a journal: {exc}") from exc
+
+    def _migrate_from_1(self) -> None:
+        """Rewrite a schema-1 file as schema 2 in one transaction (see :mod:`loom._journal_v1`)."""
+        from . import _journal_v1
+
+        conn = self._writer
+        conn.execute("PRAGMA foreign_keys = OFF")  # a no-op inside a transaction: set before BEGIN
+        try:
+            conn.execute("BEGIN IMMEDIATE")
+            try:
+                if conn.execute("PRAGMA user_version").fetchone()[0] == 1:  # not migrated meanwhile by another
+                    _journal_v1.migrate(conn, _create_schema)
+                    broken = conn.execute("PRAGMA foreign_key_check").fetchall()
+                    if broken:
+                        raise _journal_v1.MigrationError(f"{len(broken)} rows refer to rows that do not exist, "
+                                                         f"the first in {broken[0][0]}")
+                    conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+                conn.execute("COMMIT")
+            except BaseException:
+                if conn.in_transaction:
+                    conn.execute("ROLLBACK")
+                raise
+        except (_journal_v1.MigrationError, sqlite3.DatabaseError) as exc:
+            raise JournalError(f"{_WHO}: {self.path} has schema version 1 and cannot be migrated to "
+                               f"version {SCHEMA_VERSION}: {exc}; the file is unchanged") from exc
+        finally:
+            conn.execute("PRAGMA foreign_keys = ON")
 
     def close(self) -> None:
         """Close every connection; the journal cannot be used afterwards."""
@@ -378,6 +632,7 @@ class Journal:
         author: str = "",
         message: str = "",
         timings: Iterable[TimingEntry | tuple[Any, ...]] | Mapping[str, float | tuple[float, int]] = (),
+        models: Mapping[str, ModelStamp | tuple[str, str]] | None = None,
         model_versions: Mapping[str, str] | None = None,
         base_revision: int | None = None,
     ) -> RevisionRecord:
@@ -386,8 +641,16 @@ class Journal:
         With ``base_revision`` the commit is a compare-and-set: it fails with
         :class:`loom.ConflictError` unless the head is that revision when the
         transaction begins.  Bad entries (a path twice, a value that cannot be
-        stored, a blob given by hash that the journal does not hold) fail with
-        :class:`loom.ValidationError` listing every one; nothing is written then.
+        stored, a blob given by hash that the journal does not hold, a malformed
+        stamp) fail with :class:`loom.ValidationError` listing every one; nothing
+        is written then.
+
+        ``models`` stamps the models this revision evaluated: model name ->
+        :class:`ModelStamp` (version and interface fingerprint) or ``(version,
+        fingerprint)``.  ``model_versions`` (model name -> version) is the same
+        without fingerprints.  A stamp is stored only when it differs from the
+        model's stamp in force, so passing every model's stamp with every commit
+        costs one comparison, not a row per model.
 
         Entries may be given as plain tuples in field order (``(path, old, new, unit)``,
         ``(path, value, unit)``), and ``timings`` as a mapping ``{model: seconds}`` or
@@ -425,9 +688,16 @@ class Journal:
             enc = _encode(item.value, item.type, item.path, "requested value", blobs, refs, problems)
             if enc is not None:
                 requested.append((item, enc))
-        versions = dict(model_versions or {})
+        versions = dict(model_versions) if model_versions else {}
+        stamps = dict(models) if models else {}
+        known = self._stamps
+        if known is None and (versions or stamps):  # the first commit through this object
+            with self._snapshot() as conn:
+                known = _load_stamps(conn, _head(conn))
+        changed = _changed_stamps(known, versions, stamps, problems) if known is not None else None
         if problems:
             raise ValidationError(problems)
+        packed = self._pack_new_blobs(blobs)  # compressing takes a while: not under the write lock
 
         conn = self._writer
         with self._lock:
@@ -442,17 +712,27 @@ class Journal:
                         metadata={"base_revision": str(base_revision), "head_revision": str(head)},
                     )
                 revision = head + 1
-                _store_blobs(conn, blobs, refs)
+                if known is None or known.revision != head:  # another thread's or process's commits since
+                    known = self._stamps
+                    if known is None or known.revision != head:
+                        known = _load_stamps(conn, head)
+                    changed = _changed_stamps(known, versions, stamps, problems)
+                    if problems:
+                        raise ValidationError(problems)
+                assert changed is not None
+                _store_blobs(conn, blobs, packed, refs)
                 conn.execute(
                     "INSERT INTO revisions (revision, committed_at, author, message, change_count) "
                     "VALUES (?, ?, ?, ?, ?)",
                     (revision, committed_at.isoformat(), author, message, len(rows)))
                 conn.executemany("INSERT OR IGNORE INTO paths (path) VALUES (?)", [(r[0],) for r in rows])
+                before = _previous_values(conn, [path for path, _, old, _ in rows if old is not None])
                 conn.executemany(
                     "INSERT INTO value_changes (revision, path_id, unit, old_value, new_value, old_blob, new_blob) "
                     "VALUES (?, (SELECT id FROM paths WHERE path = ?), ?, ?, ?, ?, ?)",
-                    [(revision, path, unit, None if old is None else old.value, new.value,
-                      None if old is None else old.blob_sha256, new.blob_sha256)
+                    [(revision, path, unit,
+                      None if old is None else _AS_BEFORE if before.get(path) == old.value else old.value,
+                      new.value, None if old is None else old.blob_sha256, new.blob_sha256)
                      for path, unit, old, new in rows])
                 conn.executemany(
                     "INSERT INTO change_sets (revision, position, path, unit, value, blob) VALUES (?, ?, ?, ?, ?, ?)",
@@ -462,16 +742,18 @@ class Journal:
                     "INSERT INTO timings (revision, position, model, seconds, evaluations) VALUES (?, ?, ?, ?, ?)",
                     [(revision, i, t.model, float(t.seconds), int(t.evaluations)) for i, t in enumerate(timings)])
                 conn.executemany(
-                    "INSERT INTO model_versions (revision, model, version) VALUES (?, ?, ?)",
-                    [(revision, m, str(v)) for m, v in versions.items()])
+                    "INSERT INTO model_versions (revision, model, version, fingerprint) VALUES (?, ?, ?, ?)",
+                    [(revision, m, v, fp) for m, (v, fp) in changed.items()])
                 conn.execute("COMMIT")
             except BaseException:
                 if conn.in_transaction:
                     conn.execute("ROLLBACK")
                 raise
+            current = {**known.current, **changed} if changed else known.current
+            self._stamps = _Stamps(revision, current, versions, stamps)
 
         def stored(enc: _Encoded) -> tuple[Any, ValueType | None]:
-            value, kind = _decode(enc.value, None)
+            value, kind = decode(enc.value)
             return (enc.decoded if isinstance(enc.decoded, Blob) else value), kind
 
         out_changes = []
@@ -482,12 +764,69 @@ class Journal:
         for item, enc in requested:
             value, kind = stored(enc)
             out_set.append(ChangeEntry(item.path, value, item.unit, kind))
+        stamped = {m: ModelStamp(*current[m], revision=revision)
+                   for m in sorted({t.model for t in timings} | changed.keys()) if m in current}
         return RevisionRecord(
             revision=revision, committed_at=committed_at, author=author, message=message,
             change_set=tuple(out_set), changes=tuple(out_changes),
             timings=tuple(TimingEntry(t.model, float(t.seconds), int(t.evaluations)) for t in timings),
-            change_count=len(rows), model_versions=versions,
+            change_count=len(rows), model_versions={m: s.version for m, s in stamped.items()}, models=stamped,
         )
+
+    def _pack_new_blobs(self, blobs: Mapping[str, Blob]) -> dict[str, tuple[str, bytes]]:
+        """(codec, stored bytes) of every blob whose bytes the journal does not hold yet."""
+        if not blobs:
+            return {}
+        with self._snapshot() as conn:
+            held = {sha for (sha,) in conn.execute(
+                "SELECT sha256 FROM blob_bytes WHERE sha256 IN (SELECT value FROM json_each(?))",
+                (json.dumps(list(blobs)),))}
+        return {sha: _blobstore.pack(blob.media_type, blob.data) for sha, blob in blobs.items() if sha not in held}
+
+    def prune_blobs(self, keep_revisions: int, *, vacuum: bool = False) -> PruneReport:
+        """Drop the bytes of every blob that neither the head state nor the last ``keep_revisions`` revisions use.
+
+        Every value is kept: value rows keep the blob's hash, media type and size,
+        and reading the bytes of a dropped blob raises :class:`PrunedBlobError`
+        (a :class:`loom.NotFoundError`) naming the hash, the path and the revision.
+        A blob committed again later is stored again.  The prune is one transaction
+        and is recorded (``prunes``, ``pruned_blobs``).  Freed pages are reused by
+        later revisions; ``vacuum`` also gives them back to the file system (VACUUM
+        rewrites the file: it takes a while and needs as much free disk again).
+        """
+        if isinstance(keep_revisions, bool) or not isinstance(keep_revisions, int) or keep_revisions < 0:
+            raise ValidationError([f"{_WHO}: keep_revisions must be a whole number >= 0, not {keep_revisions!r}"])
+        conn = self._writer
+        with self._lock:
+            self._check_open()
+            conn.execute("BEGIN IMMEDIATE")
+            try:
+                head = _head(conn)
+                dropped = conn.execute(
+                    f"SELECT sha256, length(data) FROM blob_bytes WHERE sha256 NOT IN ({_KEPT_BLOBS_SQL})",
+                    {"low": head - keep_revisions}).fetchall()
+                prune = 0
+                if dropped:
+                    stored_bytes = sum(size for _, size in dropped)
+                    prune = conn.execute(
+                        "INSERT INTO prunes (pruned_at, head_revision, keep_revisions, blob_count, stored_bytes) "
+                        "VALUES (?, ?, ?, ?, ?)",
+                        (datetime.now(timezone.utc).isoformat(), head, keep_revisions, len(dropped), stored_bytes),
+                    ).lastrowid
+                    conn.executemany("INSERT INTO pruned_blobs (prune, sha256) VALUES (?, ?)",
+                                     [(prune, sha) for sha, _ in dropped])
+                    conn.execute("DELETE FROM blob_bytes WHERE sha256 IN "
+                                 "(SELECT sha256 FROM pruned_blobs WHERE prune = ?)", (prune,))
+                held = conn.execute("SELECT count(*) FROM blob_bytes").fetchone()[0]
+                conn.execute("COMMIT")
+            except BaseException:
+                if conn.in_transaction:
+                    conn.execute("ROLLBACK")
+                raise
+            if vacuum:
+                conn.execute("VACUUM")
+        return PruneReport(prune=int(prune or 0), head_revision=head, keep_revisions=keep_revisions,
+                           blob_count=len(dropped), stored_bytes=sum(size for _, size in dropped), held=held)
 
     # -- reading -----------------------------------------------------------------
     def head(self) -> int:
@@ -501,6 +840,7 @@ class Journal:
 
         Only paths the journal ever wrote appear, sorted; ``paths`` restricts the
         answer to those (unknown ones are left out).  Revision 0 is the empty state.
+        With ``blob_data``, a blob whose bytes were pruned raises :class:`PrunedBlobError`.
         """
         with self._snapshot() as conn:
             n = _check_revision(conn, revision, allow_zero=True)
@@ -550,23 +890,112 @@ class Journal:
         return out
 
     def blob(self, sha256: str) -> Blob:
-        """The blob with this hash and its bytes; :class:`loom.NotFoundError` if the journal has none."""
+        """The blob with this hash and its bytes.
+
+        :class:`loom.NotFoundError` if the journal never held it, :class:`PrunedBlobError`
+        if its bytes were pruned.
+        """
         with self._snapshot() as conn:
-            row = conn.execute("SELECT media_type, data FROM blobs WHERE sha256 = ?", (sha256,)).fetchone()
+            row = conn.execute("SELECT b.media_type, d.codec, d.data FROM blobs AS b "
+                               "LEFT JOIN blob_bytes AS d ON d.sha256 = b.sha256 WHERE b.sha256 = ?",
+                               (sha256,)).fetchone()
+            if row is not None and row[1] is None:
+                path, revision = _a_use_of(conn, sha256)
+                raise PrunedBlobError(sha256, path, revision)
         if row is None:
             raise NotFoundError(f"{_WHO}: no blob with sha256 {sha256}", metadata={"sha256": sha256})
-        return Blob(row[0], bytes(row[1]), digest=sha256, size=len(row[1]))
+        try:
+            data = _blobstore.unpack(row[1], row[2])
+        except _blobstore.CodecError as exc:
+            raise JournalError(f"{_WHO}: blob {sha256} cannot be read: {exc}", metadata={"sha256": sha256}) from exc
+        _check_blob(sha256, data)
+        return Blob(row[0], data, digest=sha256, size=len(data))
+
+    def models(self, revision: int | None = None) -> dict[str, ModelStamp]:
+        """Every model's stamp in force at ``revision`` (default: the head), sorted by model.
+
+        For each model ever stamped: the version and fingerprint recorded last at or
+        before ``revision``; the stamp's ``revision`` is the last revision, at or
+        before ``revision``, that evaluated the model (named it in its timings) or
+        recorded its stamp.  Revision 0 has no stamps.
+        """
+        with self._snapshot() as conn:
+            n = _check_revision(conn, revision, allow_zero=True)
+            return {model: ModelStamp(version, fingerprint, last)
+                    for model, version, fingerprint, last in conn.execute(_STAMPS_SQL, {"n": n})}
+
+    def stats(self) -> JournalStats:
+        """What the journal holds: revisions, bytes in use, value bytes, blobs per media type, prunes."""
+        with self._snapshot() as conn:
+            revisions = _head(conn)
+            pages, free, page = (conn.execute(f"PRAGMA {p}").fetchone()[0]
+                                 for p in ("page_count", "freelist_count", "page_size"))
+            value_bytes = conn.execute(
+                "SELECT (SELECT coalesce(sum(length(new_value) + coalesce(length(old_value), 0)), 0) "
+                "        FROM value_changes) + "
+                "       (SELECT coalesce(sum(length(value)), 0) FROM change_sets)").fetchone()[0]
+            blobs = {media: BlobStats(count, size, held, held_bytes or 0, stored or 0)
+                     for media, count, size, held, held_bytes, stored in conn.execute(
+                         "SELECT b.media_type, count(*), sum(b.size_bytes), count(d.sha256), "
+                         "       sum(CASE WHEN d.sha256 IS NOT NULL THEN b.size_bytes END), sum(length(d.data)) "
+                         "FROM blobs AS b LEFT JOIN blob_bytes AS d ON d.sha256 = b.sha256 "
+                         "GROUP BY b.media_type ORDER BY b.media_type")}
+            prunes = conn.execute("SELECT count(*) FROM prunes").fetchone()[0]
+        return JournalStats(revisions=revisions, used_bytes=(pages - free) * page, file_bytes=pages * page,
+                            value_bytes=value_bytes, blobs=blobs, prunes=prunes)
 
 
-def _store_blobs(conn: sqlite3.Connection, blobs: Mapping[str, Blob], refs: Mapping[str, str]) -> None:
-    """Store each blob's bytes once; every blob given by hash only must be there already."""
-    conn.executemany("INSERT OR IGNORE INTO blobs (sha256, media_type, size_bytes, data) VALUES (?, ?, ?, ?)",
-                     [(sha, blob.media_type, len(blob.data), blob.data) for sha, blob in blobs.items()])
-    missing = [f"{path}: blob {sha} was given by hash only, and the journal does not hold it"
-               for sha, path in refs.items()
-               if sha not in blobs and conn.execute("SELECT 1 FROM blobs WHERE sha256 = ?", (sha,)).fetchone() is None]
+def _create_schema(conn: sqlite3.Connection) -> None:
+    """Schema 2's tables, indexes and triggers (inside the caller's transaction)."""
+    for statement in _SCHEMA:
+        conn.execute(statement)
+    for table in _APPEND_ONLY:
+        for op in ("UPDATE", "DELETE"):
+            conn.execute(
+                f"CREATE TRIGGER {table}_no_{op.lower()} BEFORE {op} ON {table} "
+                f"BEGIN SELECT RAISE(ABORT, 'journal: {table} are append-only'); END")
+
+
+def _store_blobs(conn: sqlite3.Connection, blobs: Mapping[str, Blob], packed: dict[str, tuple[str, bytes]],
+                 refs: Mapping[str, str]) -> None:
+    """Store each blob's bytes once; every blob given by hash only must be held already."""
+    conn.executemany("INSERT OR IGNORE INTO blobs (sha256, media_type, size_bytes) VALUES (?, ?, ?)",
+                     [(sha, blob.media_type, len(blob.data)) for sha, blob in blobs.items()])
+    for sha, blob in blobs.items():  # held when checked before the lock; pruned since?
+        if sha not in packed and conn.execute("SELECT 1 FROM blob_bytes WHERE sha256 = ?", (sha,)).fetchone() is None:
+            packed[sha] = _blobstore.pack(blob.media_type, blob.data)
+    conn.executemany("INSERT OR IGNORE INTO blob_bytes (sha256, codec, data) VALUES (?, ?, ?)",
+                     [(sha, codec, data) for sha, (codec, data) in packed.items()])
+    missing = []
+    for sha, path in refs.items():
+        if sha in blobs or conn.execute("SELECT 1 FROM blob_bytes WHERE sha256 = ?", (sha,)).fetchone():
+            continue
+        if conn.execute("SELECT 1 FROM blobs WHERE sha256 = ?", (sha,)).fetchone():
+            missing.append(f"{path}: blob {sha} was given by hash only, and its bytes were pruned from the journal")
+        else:
+            missing.append(f"{path}: blob {sha} was given by hash only, and the journal does not hold it")
     if missing:
         raise ValidationError(missing)
+
+
+def _previous_values(conn: sqlite3.Connection, paths: list[str]) -> dict[str, bytes]:
+    """path -> its newest stored value, for those of ``paths`` the journal has written."""
+    if not paths:
+        return {}
+    return dict(conn.execute(
+        "SELECT p.path, v.new_value FROM paths AS p JOIN value_changes AS v "
+        "ON v.path_id = p.id AND v.revision = (SELECT max(w.revision) FROM value_changes AS w WHERE w.path_id = p.id) "
+        "WHERE p.path IN (SELECT value FROM json_each(?))", (json.dumps(paths),)).fetchall())
+
+
+def _a_use_of(conn: sqlite3.Connection, sha256: str) -> tuple[str, int]:
+    """(path, revision) of the newest value that is this blob (("", 0) if none is)."""
+    row = conn.execute(
+        "SELECT p.path, v.revision FROM value_changes AS v JOIN paths AS p ON p.id = v.path_id "
+        "WHERE v.new_blob = :sha OR v.old_blob = :sha "
+        "UNION ALL SELECT path, revision FROM change_sets WHERE blob = :sha "
+        "ORDER BY 2 DESC LIMIT 1", {"sha": sha256}).fetchone()
+    return (row[0], row[1]) if row else ("", 0)
 
 
 class _Snapshot:
@@ -613,52 +1042,111 @@ def _state(conn: sqlite3.Connection, n: int, paths: Iterable[str] | None, blob_d
         where = "WHERE p.path IN (SELECT value FROM json_each(:paths))"
         params["paths"] = json.dumps(list(paths))
     out: dict[str, _Latest] = {}
-    for path, unit, stored, data in conn.execute(_STATE_SQL.format(where=where), params):
-        value, kind = _decode(stored, data)
+    for path, revision, unit, stored, sha, codec, data in conn.execute(_STATE_SQL.format(where=where), params):
+        value, kind = _value(stored, sha=sha, codec=codec, data=data, blob_data=blob_data, path=path,
+                             revision=revision)
         out[path] = _Latest(value, kind, unit, stored)
     return out
 
 
 def _records(conn: sqlite3.Connection, low: int, high: int, *, include_changes: bool,
              blob_data: bool) -> list[RevisionRecord]:
-    """Revisions ``low`` to ``high``, oldest first, each with its change set and timings."""
-    span = (low, high)
+    """Revisions ``low`` to ``high``, oldest first, each with its change set, timings and stamps."""
+    span = {"low": low, "high": high, "blob_data": blob_data}
     change_sets: dict[int, list[ChangeEntry]] = {}
-    for rev, path, unit, value, data in conn.execute(
-            "SELECT c.revision, c.path, c.unit, c.value, b.data FROM change_sets AS c "
-            "LEFT JOIN blobs AS b ON ? AND b.sha256 = c.blob "
-            "WHERE c.revision BETWEEN ? AND ? ORDER BY c.revision, c.position", (blob_data, *span)):
-        decoded, kind = _decode(value, data)
+    for rev, path, unit, value, sha, codec, data in conn.execute(
+            "SELECT c.revision, c.path, c.unit, c.value, c.blob, b.codec, b.data FROM change_sets AS c "
+            "LEFT JOIN blob_bytes AS b ON :blob_data AND b.sha256 = c.blob "
+            "WHERE c.revision BETWEEN :low AND :high ORDER BY c.revision, c.position", span):
+        decoded, kind = _value(value, sha=sha, codec=codec, data=data, blob_data=blob_data, path=path, revision=rev)
         change_sets.setdefault(rev, []).append(ChangeEntry(path, decoded, unit, kind))
     timings: dict[int, list[TimingEntry]] = {}
     for rev, model, seconds, evaluations in conn.execute(
             "SELECT revision, model, seconds, evaluations FROM timings "
-            "WHERE revision BETWEEN ? AND ? ORDER BY revision, position", span):
+            "WHERE revision BETWEEN :low AND :high ORDER BY revision, position", span):
         timings.setdefault(rev, []).append(TimingEntry(model, seconds, evaluations))
-    versions: dict[int, dict[str, str]] = {}
-    for rev, model, version in conn.execute(
-            "SELECT revision, model, version FROM model_versions WHERE revision BETWEEN ? AND ? "
-            "ORDER BY revision, model", span):
-        versions.setdefault(rev, {})[model] = version
+    stamps: dict[int, dict[str, ModelStamp]] = {}
+    for rev, model, version, fingerprint in conn.execute(
+            "SELECT e.revision, e.model, s.version, s.fingerprint "
+            "FROM (SELECT revision, model FROM timings WHERE revision BETWEEN :low AND :high "
+            "      UNION SELECT revision, model FROM model_versions WHERE revision BETWEEN :low AND :high) AS e "
+            "JOIN model_versions AS s ON s.model = e.model AND s.revision = "
+            "     (SELECT max(w.revision) FROM model_versions AS w WHERE w.model = e.model AND w.revision <= e.revision) "
+            "ORDER BY e.revision, e.model", span):
+        stamps.setdefault(rev, {})[model] = ModelStamp(version, fingerprint, rev)
     changes: dict[int, list[ValueChangeEntry]] = {}
     if include_changes:
-        for rev, path, unit, old, new, old_data, new_data in conn.execute(
-                "SELECT v.revision, p.path, v.unit, v.old_value, v.new_value, bo.data, bn.data "
+        for rev, path, unit, old, new, old_sha, new_sha, old_codec, old_data, new_codec, new_data in conn.execute(
+                "SELECT v.revision, p.path, v.unit, "
+                "       CASE WHEN v.old_value = x'' THEN (SELECT w.new_value FROM value_changes AS w "
+                "            WHERE w.path_id = v.path_id AND w.revision < v.revision "
+                "            ORDER BY w.revision DESC LIMIT 1) ELSE v.old_value END, "
+                "       v.new_value, v.old_blob, v.new_blob, bo.codec, bo.data, bn.codec, bn.data "
                 "FROM value_changes AS v JOIN paths AS p ON p.id = v.path_id "
-                "LEFT JOIN blobs AS bo ON ? AND bo.sha256 = v.old_blob "
-                "LEFT JOIN blobs AS bn ON ? AND bn.sha256 = v.new_blob "
-                "WHERE v.revision BETWEEN ? AND ? ORDER BY v.revision, p.path", (blob_data, blob_data, *span)):
-            new_value, kind = _decode(new, new_data)
-            old_value = None if old is None else _decode(old, old_data)[0]
+                "LEFT JOIN blob_bytes AS bo ON :blob_data AND bo.sha256 = v.old_blob "
+                "LEFT JOIN blob_bytes AS bn ON :blob_data AND bn.sha256 = v.new_blob "
+                "WHERE v.revision BETWEEN :low AND :high ORDER BY v.revision, p.path", span):
+            new_value, kind = _value(new, sha=new_sha, codec=new_codec, data=new_data, blob_data=blob_data,
+                                     path=path, revision=rev)
+            old_value = None if old is None else _value(
+                old, sha=old_sha, codec=old_codec, data=old_data, blob_data=blob_data, path=path, revision=rev)[0]
             changes.setdefault(rev, []).append(ValueChangeEntry(path, old_value, new_value, unit, kind))
     return [
         RevisionRecord(
             revision=rev, committed_at=_timestamp(at), author=author, message=message,
             change_set=tuple(change_sets.get(rev, ())), changes=tuple(changes.get(rev, ())),
-            timings=tuple(timings.get(rev, ())), change_count=count, model_versions=versions.get(rev, {}),
+            timings=tuple(timings.get(rev, ())), change_count=count,
+            model_versions={m: s.version for m, s in stamps.get(rev, {}).items()}, models=stamps.get(rev, {}),
         )
         for rev, at, author, message, count in conn.execute(
             "SELECT revision, committed_at, author, message, change_count FROM revisions "
-            "WHERE revision BETWEEN ? AND ? ORDER BY revision", span)
+            "WHERE revision BETWEEN :low AND :high ORDER BY revision", span)
     ]
 
+
+# -- maintenance from a shell ----------------------------------------------------
+def main(argv: list[str] | None = None) -> int:
+    """``python -m loom.journal stats JOURNAL`` / ``prune JOURNAL --keep-revisions N [--vacuum]``."""
+    parser = argparse.ArgumentParser(prog="python -m loom.journal", description="Inspect or prune a Loom journal.")
+    commands = parser.add_subparsers(dest="command", required=True)
+    stats = commands.add_parser("stats", help="revisions, bytes in use, bytes per revision, blobs per media type")
+    stats.add_argument("journal")
+    stats.add_argument("--json", action="store_true", help="print the figures as JSON")
+    prune = commands.add_parser("prune", help="drop the bytes of old blobs; every value is kept")
+    prune.add_argument("journal")
+    prune.add_argument("--keep-revisions", type=int, required=True, metavar="N",
+                       help="keep the blobs of the head state and of the last N revisions")
+    prune.add_argument("--vacuum", action="store_true", help="give the freed pages back to the file system")
+    args = parser.parse_args(argv)
+    path = Path(args.journal)
+    try:
+        if not path.is_file():
+            raise JournalError(f"{_WHO}: {path} does not exist")
+        with Journal(path) as journal:
+            if args.command == "prune":
+                report = journal.prune_blobs(args.keep_revisions, vacuum=args.vacuum)
+                print(f"dropped the bytes of {report.blob_count} blobs ({report.stored_bytes / 1e6:.2f} MB stored); "
+                      f"{report.held} blobs kept (the head state's and those of revisions "
+                      f"{max(report.head_revision - report.keep_revisions + 1, 1)}..{report.head_revision})")
+                return 0
+            figures = journal.stats()
+    except (JournalError, ValidationError) as exc:
+        print(exc.message, file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps({"revisions": figures.revisions, "used_bytes": figures.used_bytes,
+                          "file_bytes": figures.file_bytes, "bytes_per_revision": figures.bytes_per_revision,
+                          "value_bytes": figures.value_bytes, "prunes": figures.prunes,
+                          "blobs": {m: {**vars(b), "ratio": b.ratio} for m, b in figures.blobs.items()}}, indent=2))
+        return 0
+    print(f"{figures.revisions} revisions, {figures.used_bytes / 1e6:.2f} MB in use "
+          f"({figures.bytes_per_revision / 1e6:.3f} MB per revision), values {figures.value_bytes / 1e6:.2f} MB, "
+          f"{figures.prunes} prunes")
+    for media, b in figures.blobs.items():
+        print(f"  {media}: {b.count} blobs, {b.size_bytes / 1e6:.2f} MB; {b.held} held, "
+              f"{b.held_bytes / 1e6:.2f} MB stored in {b.stored_bytes / 1e6:.2f} MB ({b.ratio:.1f}x)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

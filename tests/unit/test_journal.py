@@ -8,6 +8,7 @@ import os
 import random
 import signal
 import sqlite3
+import struct
 import subprocess
 import sys
 import threading
@@ -19,16 +20,18 @@ import numpy as np
 import pytest
 
 from loom import Blob, ConflictError, NotFoundError, ValidationError, ValueType
+from loom import _journal_encoding as encoding
 from loom import journal as journal_module
 from loom.journal import (
     ChangeEntry,
     Journal,
     JournalError,
+    ModelStamp,
+    PrunedBlobError,
     RevisionRecord,
     TimingEntry,
     ValueChangeEntry,
 )
-from loom.v1 import parameter_pb2 as pb
 from loom.values import same
 
 HERE = Path(__file__).resolve().parent
@@ -172,10 +175,14 @@ def test_values_come_back_with_the_kind_they_were_stored_with(journal):
     }
 
 
-def test_values_are_stored_as_loom_v1_value_messages(journal, tmp_path):
-    journal.commit(changes=[ValueChangeEntry("m.material", None, "glass", type=ValueType.CHOICE)])
-    (stored,) = raw(tmp_path / "journal.sqlite3", "SELECT new_value FROM value_changes")[0]
-    assert pb.Value.FromString(stored) == pb.Value(choice="glass")
+def test_values_are_stored_in_the_journals_own_encoding_not_as_wire_messages(journal, tmp_path):
+    journal.commit(changes=[ValueChangeEntry("m.material", None, "glass", type=ValueType.CHOICE),
+                            ValueChangeEntry("m.real", None, 1.5), ValueChangeEntry("m.v", None, np.array([1.0, 2.0]))])
+    stored = dict(raw(tmp_path / "journal.sqlite3", "SELECT p.path, v.new_value FROM value_changes AS v "
+                                                   "JOIN paths AS p ON p.id = v.path_id"))
+    assert stored["m.material"] == b"\x05glass"  # the kind (ValueType.CHOICE = 5), then UTF-8
+    assert stored["m.real"] == b"\x01" + struct.pack("<d", 1.5)
+    assert stored["m.v"] == b"\x06\x01" + struct.pack("<Q", 2) + struct.pack("<2d", 1.0, 2.0)
 
 
 def test_state_is_the_latest_value_of_every_path_at_or_before_a_revision(journal):
@@ -215,8 +222,8 @@ def test_blobs_are_stored_once_by_hash_and_value_rows_keep_only_the_hash(journal
     assert sorted(raw(db, "SELECT sha256, size_bytes FROM blobs")) == sorted(
         [(MESH.sha256, len(MESH.data)), (other.sha256, len(other.data))])
     for (stored,) in raw(db, "SELECT new_value FROM value_changes UNION ALL SELECT value FROM change_sets"):
-        message = pb.Value.FromString(stored)
-        assert message.blob.data == b"" and message.blob.sha256 in (MESH.sha256, other.sha256)
+        value, kind = encoding.decode(stored)
+        assert kind is ValueType.BLOB and value.data == b"" and value.sha256 in (MESH.sha256, other.sha256)
     assert journal.revision(1).change_set[0].value.data == MESH.data
     assert journal.revision(3).changes[0].old.data == other.data
 
@@ -306,19 +313,281 @@ def test_bad_entries_are_all_listed_and_nothing_is_written(journal):
 
 
 def test_committed_revisions_cannot_be_changed_or_deleted(journal, tmp_path):
-    set_values(journal, {"a.x": 1.0, "a.mesh": MESH})
+    set_values(journal, {"a.x": 1.0, "a.mesh": MESH}, model_versions={"a": "1"})
+    set_values(journal, {"a.mesh": Blob("model/stl", b"another mesh")})
+    assert journal.prune_blobs(0).blob_count == 1  # a prune on record, and one blob's bytes held
     conn = sqlite3.connect(tmp_path / "journal.sqlite3")
     try:
         for sql, table in [("UPDATE revisions SET author = 'mallory'", "revisions"),
                            ("DELETE FROM value_changes", "value_changes"),
-                           ("DELETE FROM blobs", "blobs")]:
+                           ("DELETE FROM blobs", "blobs"),
+                           ("UPDATE paths SET path = 'a.y'", "paths"),
+                           ("DELETE FROM model_versions", "model_versions"),
+                           ("DELETE FROM prunes", "prunes"),
+                           ("DELETE FROM pruned_blobs", "pruned_blobs")]:
             with pytest.raises(sqlite3.IntegrityError, match=rf"^journal: {table} are append-only$"):
                 conn.execute(sql)
+        with pytest.raises(sqlite3.IntegrityError, match=r"^journal: blob_bytes are never changed, only pruned$"):
+            conn.execute("UPDATE blob_bytes SET data = x'00'")
+        with pytest.raises(sqlite3.IntegrityError,
+                           match=r"^journal: blob_bytes are deleted only by pruning, which records them first$"):
+            conn.execute("DELETE FROM blob_bytes")
         with pytest.raises(sqlite3.IntegrityError,
                            match=r"^journal: revision numbers must follow each other without gaps$"):
             conn.execute("INSERT INTO revisions VALUES (5, '2026-01-01T00:00:00+00:00', '', '', 0)")
     finally:
         conn.close()
+
+
+# -- compression and old values -----------------------------------------------------
+STEP_TEXT = b"".join(b"#%d = CARTESIAN_POINT('',(%.9f,%.9f,0.));\n" % (i, i / 7, i / 11) for i in range(2000))
+
+
+def test_blobs_are_stored_compressed_under_the_hash_of_their_uncompressed_bytes(journal, tmp_path):
+    step = Blob("model/step", STEP_TEXT)
+    set_values(journal, {"form.step": step, "glass.mesh": MESH})
+    db = tmp_path / "journal.sqlite3"
+    assert sorted(raw(db, "SELECT sha256, media_type, size_bytes FROM blobs")) == sorted(
+        [(hashlib.sha256(STEP_TEXT).hexdigest(), "model/step", len(STEP_TEXT)),
+         (MESH.sha256, "model/stl", len(MESH.data))])
+    stored = dict(raw(db, "SELECT sha256, codec || ' ' || length(data) FROM blob_bytes"))
+    codec, size = stored[step.sha256].split()
+    assert codec == "zstd" and int(size) * 5 < len(STEP_TEXT)
+    assert stored[MESH.sha256] == f"raw {len(MESH.data)}"  # too small to gain from compression
+    assert journal.state()["form.step"].data == STEP_TEXT
+    assert journal.blob(step.sha256).data == STEP_TEXT
+    assert journal.revision(1).changes[0].new.data == STEP_TEXT
+
+
+def test_damaged_blob_bytes_are_refused_when_read(journal, tmp_path):
+    step = Blob("model/step", STEP_TEXT)
+    set_values(journal, {"form.step": step})
+    conn = sqlite3.connect(tmp_path / "journal.sqlite3")
+    try:  # a bit flip inside the compressed frame, past the triggers that refuse it
+        conn.execute("DROP TRIGGER blob_bytes_no_update")
+        conn.execute("UPDATE blob_bytes SET data = ?", (journal_module._blobstore.pack("model/step", b"x" * 500)[1],))
+        conn.commit()
+    finally:
+        conn.close()
+    with pytest.raises(JournalError) as exc:
+        journal.blob(step.sha256)
+    assert exc.value.message == (f"journal: blob {step.sha256} reads back as bytes with sha256 "
+                                 f"{hashlib.sha256(b'x' * 500).hexdigest()}; the file is damaged")
+
+
+def test_an_old_value_that_repeats_the_previous_new_value_is_not_stored_again(journal, tmp_path):
+    v = np.arange(300.0)
+    set_values(journal, {"a.v": v, "a.m": MESH})
+    set_values(journal, {"a.v": v + 1, "a.m": Blob("model/stl", b"other")})  # old = the previous new ones
+    journal.commit(changes=[ValueChangeEntry("a.v", v * 7, v + 2)])  # an old value that is not: stored as given
+    rows = raw(tmp_path / "journal.sqlite3", "SELECT v.revision, p.path, length(v.old_value), v.old_blob "
+                                              "FROM value_changes AS v JOIN paths AS p ON p.id = v.path_id "
+                                              "ORDER BY 1, 2")
+    assert rows == [(1, "a.m", None, None), (1, "a.v", None, None), (2, "a.m", 0, MESH.sha256), (2, "a.v", 0, None),
+                    (3, "a.v", 1 + 1 + 8 + 8 * 300, None)]
+    olds = {(r.revision, c.path): c.old for r in journal.revisions(include_changes=True, blob_data=True)
+            for c in r.changes}
+    assert olds[(1, "a.v")] is None
+    assert np.array_equal(olds[(2, "a.v")], v) and np.array_equal(olds[(3, "a.v")], v * 7)
+    assert olds[(2, "a.m")].data == MESH.data
+    assert journal.revision(2).changes == (ValueChangeEntry("a.m", MESH, Blob("model/stl", b"other")),
+                                           ValueChangeEntry("a.v", v, v + 1))
+
+
+# -- pruning -------------------------------------------------------------------------
+def meshes(n: int) -> list[Blob]:
+    return [Blob("model/stl", (f"mesh {i} ".encode() * 400)) for i in range(n)]
+
+
+def test_pruning_drops_old_blob_bytes_and_keeps_every_value(journal, tmp_path):
+    ms = meshes(5)
+    for i, m in enumerate(ms):  # mesh i is new at revision i + 1, and old at revision i + 2
+        set_values(journal, {"glass.mesh": m, "glass.x": float(i)}, change_set=[ChangeEntry("glass.x", float(i))])
+    stored = dict(raw(tmp_path / "journal.sqlite3", "SELECT sha256, length(data) FROM blob_bytes"))
+    report = journal.prune_blobs(keep_revisions=2)  # keeps the head state's and revisions 4 and 5's: meshes 2-4
+    assert (report.prune, report.head_revision, report.keep_revisions, report.blob_count, report.held) == (1, 5, 2, 2, 3)
+    assert report.stored_bytes == stored[ms[0].sha256] + stored[ms[1].sha256]
+    assert sorted(raw(tmp_path / "journal.sqlite3", "SELECT sha256 FROM blob_bytes")) == sorted(
+        (m.sha256,) for m in ms[2:])
+    assert raw(tmp_path / "journal.sqlite3", "SELECT prune, sha256 FROM pruned_blobs ORDER BY 2") == sorted(
+        (1, m.sha256) for m in ms[:2])
+    # every value is still there, by hash
+    assert [journal.state(n, blob_data=False)["glass.mesh"] for n in range(1, 6)] == ms
+    assert [journal.state(n, paths=["glass.x"])["glass.x"] for n in range(1, 6)] == [0.0, 1.0, 2.0, 3.0, 4.0]
+    assert journal.diff(1, 5) == [ValueChangeEntry("glass.mesh", ms[0], ms[4]), ValueChangeEntry("glass.x", 0.0, 4.0)]
+    assert len(journal.revisions(include_changes=True)) == 5
+    assert journal.state()["glass.mesh"].data == ms[4].data
+    assert journal.revision(4).changes[0].old.data == ms[2].data
+    # the bytes of a pruned blob are not
+    with pytest.raises(PrunedBlobError) as exc:
+        journal.state(1)
+    assert exc.value.message == (f"journal: blob {ms[0].sha256} of glass.mesh at revision 1 was pruned; "
+                                 f"the journal keeps its hash, media type and size, not its bytes")
+    assert exc.value.metadata == {"sha256": ms[0].sha256, "path": "glass.mesh", "revision": "1"}
+    assert isinstance(exc.value, NotFoundError) and exc.value.reason == "BLOB_PRUNED"
+    with pytest.raises(PrunedBlobError, match=rf"^journal: blob {ms[1].sha256} of glass.mesh at revision 2 was"):
+        journal.revision(2)
+    with pytest.raises(PrunedBlobError, match=rf"^journal: blob {ms[1].sha256} of glass.mesh at revision 3 was"):
+        journal.revision(3)  # the old value of revision 3
+    with pytest.raises(PrunedBlobError) as exc:
+        journal.blob(ms[1].sha256)
+    assert exc.value.message == (f"journal: blob {ms[1].sha256} of glass.mesh at revision 3 was pruned; "
+                                 f"the journal keeps its hash, media type and size, not its bytes")
+    assert journal.revision(2, blob_data=False).changes[0].new == ms[1]
+
+
+def test_pruning_keeps_the_head_states_blobs_however_old(journal):
+    ms = meshes(2)
+    set_values(journal, {"form.step": Blob("model/step", STEP_TEXT), "glass.mesh": ms[0]})
+    for i in range(4):
+        set_values(journal, {"glass.mesh": ms[(i + 1) % 2], "glass.x": float(i)})
+    report = journal.prune_blobs(keep_revisions=0)
+    assert (report.blob_count, report.held) == (1, 2)  # ms[0]: neither in the head state nor kept
+    assert journal.state()["form.step"].data == STEP_TEXT  # written in revision 1, still in force
+    assert journal.prune_blobs(keep_revisions=0) == journal_module.PruneReport(0, 5, 0, 0, 0, 2)  # nothing more
+
+
+def test_a_pruned_blob_committed_again_is_stored_again_but_not_by_hash_alone(journal):
+    ms = meshes(2)
+    set_values(journal, {"glass.mesh": ms[0]})
+    set_values(journal, {"glass.mesh": ms[1]})
+    journal.prune_blobs(keep_revisions=0)
+    with pytest.raises(ValidationError) as exc:
+        journal.commit(changes=[ValueChangeEntry("glass.copy", None, Blob("model/stl", digest=ms[0].sha256))])
+    assert exc.value.problems == [
+        f"glass.copy: blob {ms[0].sha256} was given by hash only, and its bytes were pruned from the journal"]
+    set_values(journal, {"glass.mesh": ms[0]})
+    assert journal.state(1)["glass.mesh"].data == ms[0].data  # the bytes are back for every revision using them
+    assert journal.blob(ms[0].sha256).data == ms[0].data
+
+
+def test_prune_refuses_a_bad_count(journal):
+    for bad in (-1, 1.5, True, "2"):
+        with pytest.raises(ValidationError) as exc:
+            journal.prune_blobs(bad)
+        assert exc.value.problems == [f"journal: keep_revisions must be a whole number >= 0, not {bad!r}"]
+
+
+def test_prune_with_vacuum_gives_the_space_back(journal):
+    rng = np.random.default_rng(3)
+    for i in range(6):  # incompressible blobs of 100 kB
+        set_values(journal, {"glass.mesh": Blob("model/stl", rng.bytes(100_000))})
+    before = journal.stats()
+    journal.prune_blobs(keep_revisions=1, vacuum=True)
+    after = journal.stats()
+    assert after.blobs["model/stl"].held == 2  # the head's, and revision 6's old value
+    assert before.file_bytes > 600_000 and after.file_bytes < before.file_bytes - 390_000
+    assert after.used_bytes == after.file_bytes and journal.state()["glass.mesh"].size_bytes == 100_000
+
+
+def test_stats_give_bytes_per_revision_and_blobs_per_media_type(journal):
+    assert journal.stats() == journal_module.JournalStats(0, journal.stats().used_bytes, journal.stats().file_bytes,
+                                                          0, {}, 0)
+    assert journal.stats().bytes_per_revision == 0.0
+    ms = meshes(3)
+    for m in ms:
+        set_values(journal, {"glass.mesh": m, "form.step": Blob("model/step", STEP_TEXT + m.data)})
+    journal.prune_blobs(keep_revisions=1)
+    stats = journal.stats()
+    assert stats.revisions == 3 and stats.prunes == 1
+    assert stats.bytes_per_revision == stats.used_bytes / 3 and stats.used_bytes <= stats.file_bytes
+    stl, step = stats.blobs["model/stl"], stats.blobs["model/step"]
+    assert (stl.count, stl.size_bytes, stl.held, stl.held_bytes) == (3, 3 * len(ms[0].data), 2, 2 * len(ms[0].data))
+    assert (step.count, step.held) == (3, 2) and step.ratio > 5 and stl.ratio > 20
+    assert stats.value_bytes == sum(len(v) + len(o or b"") for v, o in raw(
+        journal.path, "SELECT new_value, old_value FROM value_changes")) + sum(
+        len(v) for (v,) in raw(journal.path, "SELECT value FROM change_sets"))
+
+
+def test_the_maintenance_commands(tmp_path, capsys):
+    path = tmp_path / "journal.sqlite3"
+    with Journal(path) as j:
+        for m in meshes(3):
+            set_values(j, {"glass.mesh": m})
+    assert journal_module.main(["prune", str(path), "--keep-revisions", "1"]) == 0
+    assert capsys.readouterr().out.startswith("dropped the bytes of 1 blobs (")
+    assert journal_module.main(["stats", str(path), "--json"]) == 0
+    figures = __import__("json").loads(capsys.readouterr().out)
+    assert figures["revisions"] == 3 and figures["prunes"] == 1 and figures["blobs"]["model/stl"]["held"] == 2
+    assert journal_module.main(["stats", str(path)]) == 0
+    assert "3 revisions" in capsys.readouterr().out
+    assert journal_module.main(["stats", str(tmp_path / "none.sqlite3")]) == 1
+    assert capsys.readouterr().err == f"journal: {tmp_path / 'none.sqlite3'} does not exist\n"
+
+
+# -- model stamps --------------------------------------------------------------------
+FP = {name: hashlib.sha256(name.encode()).hexdigest() for name in ("form 2", "form 3", "glass 1")}
+
+
+def test_a_revision_records_the_version_and_fingerprint_of_each_model_it_evaluated(journal, tmp_path):
+    r1 = journal.commit(changes=[("form.scale", None, 1.0)], timings={"form": 0.1, "glass": 0.2},
+                        models={"form": ModelStamp("2", FP["form 2"]), "glass": ("1", FP["glass 1"])})
+    assert r1.models == {"form": ModelStamp("2", FP["form 2"], 1), "glass": ModelStamp("1", FP["glass 1"], 1)}
+    assert r1.model_versions == {"form": "2", "glass": "1"}
+    r2 = journal.commit(changes=[("form.scale", 1.0, 1.2)], timings={"form": 0.1},
+                        models={"form": ModelStamp("2", FP["form 2"])})
+    r3 = journal.commit(changes=[("form.scale", 1.2, 1.3)], timings={"form": 0.1, "glass": 0.2},
+                        models={"form": ModelStamp("3", FP["form 3"]), "glass": ModelStamp("1", FP["glass 1"])})
+    r4 = journal.commit(changes=[("cost.x", None, 1.0)], timings={"cost": 0.1})  # a model without a stamp
+    for record in (r1, r2, r3, r4):
+        read = journal.revision(record.revision)
+        assert (read.models, read.model_versions) == (record.models, record.model_versions)
+    assert r2.models == {"form": ModelStamp("2", FP["form 2"], 2)}
+    assert r3.models == {"form": ModelStamp("3", FP["form 3"], 3), "glass": ModelStamp("1", FP["glass 1"], 3)}
+    assert r4.models == {} and r4.model_versions == {}
+    assert journal.models() == journal.models(4) == {
+        "form": ModelStamp("3", FP["form 3"], 3), "glass": ModelStamp("1", FP["glass 1"], 3)}
+    assert journal.models(2) == {"form": ModelStamp("2", FP["form 2"], 2), "glass": ModelStamp("1", FP["glass 1"], 1)}
+    assert journal.models(0) == {}
+    with pytest.raises(NotFoundError, match=r"^journal: no revision 5; the head is revision 4$"):
+        journal.models(5)
+    # only the stamps that changed are stored
+    assert raw(tmp_path / "journal.sqlite3", "SELECT revision, model, version, fingerprint FROM model_versions "
+                                              "ORDER BY 1, 2") == [
+        (1, "form", "2", FP["form 2"]), (1, "glass", "1", FP["glass 1"]), (3, "form", "3", FP["form 3"])]
+
+
+def test_stamping_every_model_with_every_commit_stores_only_what_changed(journal, tmp_path):
+    stamps = {f"c{i}": ModelStamp("1", FP["form 2"]) for i in range(1000)}
+    for i in range(3):
+        journal.commit(changes=[("c0.b", None if i == 0 else float(i - 1), float(i))], timings={"c0": 0.001},
+                       models=stamps)
+    journal.commit(changes=[("c0.b", 2.0, 3.0)], timings={"c0": 0.001},
+                   models={**stamps, "c7": ModelStamp("2", FP["form 3"])})
+    journal.commit(changes=[("c0.b", 3.0, 4.0)], model_versions={"c0": "1"}, timings={"c0": 0.001})
+    db = tmp_path / "journal.sqlite3"
+    assert raw(db, "SELECT revision, count(*) FROM model_versions GROUP BY revision") == [(1, 1000), (4, 1), (5, 1)]
+    assert journal.models()["c7"] == ModelStamp("2", FP["form 3"], 4)
+    assert journal.models()["c0"] == ModelStamp("1", "", 5)  # a version alone: the fingerprint is unknown
+    assert journal.models()["c1"] == ModelStamp("1", FP["form 2"], 1)
+    assert journal.revision(2).models == {"c0": ModelStamp("1", FP["form 2"], 2)}
+
+
+def test_stamps_changed_through_another_journal_object_are_seen(tmp_path):
+    path = tmp_path / "journal.sqlite3"
+    stamps = {m: ModelStamp("1", "ab") for m in ("m0", "m1")}
+    with Journal(path) as first, Journal(path) as second:
+        first.commit(changes=[("x.y", None, 1.0)], models=stamps)
+        second.commit(changes=[("x.y", 1.0, 2.0)], models={**stamps, "m0": ModelStamp("2", "cd")})
+        first.commit(changes=[("x.y", 2.0, 3.0)], models=stamps)  # what `first` gave last, but m0 changed since
+        assert first.models() == second.models() == {"m0": ModelStamp("1", "ab", 3), "m1": ModelStamp("1", "ab", 1)}
+
+
+def test_bad_stamps_are_listed_with_the_other_problems_and_nothing_is_written(journal):
+    with pytest.raises(ValidationError) as exc:
+        journal.commit(changes=[ValueChangeEntry("a.x", None, None)], model_versions={"form": "2"},
+                       models={"form": ModelStamp("2", "AB12"), "glass": ("", "ab"), "": ("1", ""), "cost": 3,
+                               "ergo": ("1", "not hex")})
+    assert exc.value.problems == [
+        "a.x: the new value is missing",
+        "form: a stamp is given both in model_versions and in models",
+        "form: fingerprint 'AB12' is not a lowercase hexadecimal string",
+        "glass: the version must be non-empty text, not ''",
+        "journal: a model stamp has no model name ('')",
+        "cost: 3 is not a stamp (a ModelStamp, or (version, fingerprint))",
+        "ergo: fingerprint 'not hex' is not a lowercase hexadecimal string",
+    ]
+    assert journal.head() == 0 and journal.models() == {}
 
 
 # -- diff ----------------------------------------------------------------------------
@@ -381,7 +650,7 @@ def test_a_file_that_is_not_a_journal_is_refused(tmp_path):
     raw(newer, "PRAGMA user_version = 9")
     with pytest.raises(JournalError) as exc:
         Journal(newer)
-    assert exc.value.message == f"journal: {newer} has schema version 9; this Loom reads version 1"
+    assert exc.value.message == f"journal: {newer} has schema version 9; this Loom reads version 2"
 
 
 def test_a_closed_journal_refuses_use(tmp_path):
