@@ -688,13 +688,19 @@ class Journal:
             enc = _encode(item.value, item.type, item.path, "requested value", blobs, refs, problems)
             if enc is not None:
                 requested.append((item, enc))
-        versions = dict(model_versions) if model_versions else {}
-        stamps = dict(models) if models else {}
+        versions: Mapping[str, Any] = model_versions or {}
+        stamps: Mapping[str, Any] = models or {}
         known = self._stamps
         if known is None and (versions or stamps):  # the first commit through this object
             with self._snapshot() as conn:
                 known = _load_stamps(conn, _head(conn))
-        changed = _changed_stamps(known, versions, stamps, problems) if known is not None else None
+        changed: dict[str, tuple[str, str]] | None = None
+        if known is not None and versions == known.last_versions and stamps == known.last_models:
+            versions, stamps, changed = known.last_versions, known.last_models, {}  # as last time: nothing to copy
+        else:
+            versions, stamps = dict(versions), dict(stamps)  # kept, to compare the next commit's with
+            if known is not None:
+                changed = _changed_stamps(known, versions, stamps, problems)
         if problems:
             raise ValidationError(problems)
         packed = self._pack_new_blobs(blobs)  # compressing takes a while: not under the write lock
