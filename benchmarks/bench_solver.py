@@ -22,6 +22,8 @@ from __future__ import annotations
 import argparse
 import cProfile
 import dataclasses
+import hashlib
+import inspect
 import io
 import json
 import math
@@ -48,6 +50,8 @@ from loom.values import to_proto  # noqa: E402
 
 HOP_GOAL = 1.3
 SCALE_GOAL = 2.0
+#: The journal commit of one changed value, 1,000 models against 10.
+JOURNAL_SCALE_GOAL = 1.2
 ROWS: list[dict] = []
 
 
@@ -388,17 +392,45 @@ def bench_scale(quick: bool, profile: bool) -> None:
         sink.clear()
         assert out.evaluated == [f"c0_{CHAIN - 1}"], out.evaluated
 
-    side = {m: Journal(tmp / f"journal-only-{m}.sqlite3") for m in (sizes[0], sizes[-1])}
+    ends = (sizes[0], sizes[-1])
+    side = {m: Journal(tmp / f"journal-only-{m}.sqlite3") for m in ends}
+    # The same commits without the fsync: the journal's own work, which the disk's noise hides otherwise.
+    nosync = {m: Journal(tmp / f"journal-only-nosync-{m}.sqlite3") for m in ends}
+    for j in nosync.values():
+        j._writer.execute("PRAGMA synchronous = OFF")
+    stamped = "models" in inspect.signature(Journal.commit).parameters  # the stamps with fingerprints exist
+    stamp_side = {m: Journal(tmp / f"journal-only-stamps-{m}.sqlite3") for m in ends} if stamped else {}
+    # What the engine passes: every model's version (built once: the interfaces do not change), and, with
+    # stamps, every model's version and interface fingerprint (the engine computes those once too).
+    versions = {m: {n: i.version for n, i in engines[m].project.interfaces.items()} for m in ends}
+    stamps = {}
+    if stamped:
+        from loom.journal import ModelStamp
+        stamps = {m: {n: ModelStamp(i.version, hashlib.sha256(f"{n} {i.version}".encode()).hexdigest())
+                      for n, i in engines[m].project.interfaces.items()} for m in ends}
 
-    def journal_only(e: Engine, journal: Journal) -> None:  # the same revision's commit alone, in a side journal
+    def journal_only(m: int, journal: Journal, with_stamps: bool = False) -> None:
+        """The same revision's commit alone, in a side journal."""
         from loom.journal import ChangeEntry, ValueChangeEntry
         from loom.model import ValueType
         counter[0] += 1.0
         v = counter[0]
+        given = {"models": stamps[m]} if with_stamps else {"model_versions": versions[m]}
         journal.commit(changes=[ValueChangeEntry(target, v - 1, v, "", ValueType.REAL),
-                                  ValueChangeEntry(f"c0_{CHAIN - 1}.y", v, v + 1, "", ValueType.REAL)],
-                         change_set=[ChangeEntry(target, v, "", ValueType.REAL)], timings={"c0_9": (1e-5, 1)},
-                         model_versions={m: i.version for m, i in e.project.interfaces.items()})
+                                ValueChangeEntry(f"c0_{CHAIN - 1}.y", v, v + 1, "", ValueType.REAL)],
+                       change_set=[ChangeEntry(target, v, "", ValueType.REAL)], timings={"c0_9": (1e-5, 1)},
+                       **given)
+
+    def interleaved(cases: dict[str, object], n: int) -> dict[str, float]:
+        """Median seconds of each case, the cases called in turn so that they see the same disk and load."""
+        times: dict[str, list[float]] = {key: [] for key in cases}
+        clock = time.perf_counter
+        for _ in range(n):
+            for key, fn in cases.items():
+                t0 = clock()
+                fn()
+                times[key].append(clock() - t0)
+        return {key: C.median(ts) for key, ts in times.items()}
 
     for e in engines.values():
         for _ in range(5):
@@ -406,13 +438,22 @@ def bench_scale(quick: bool, profile: bool) -> None:
             prop(e, True)
     committed = {m: [] for m in sizes}
     dry = {m: [] for m in sizes}
-    jour = {m: [] for m in sizes}
+    side_cases = {}
+    for m in ends:
+        side_cases[f"sync{m}"] = lambda m=m: journal_only(m, side[m])
+        side_cases[f"nosync{m}"] = lambda m=m: journal_only(m, nosync[m])
+        if stamped:
+            side_cases[f"stamps{m}"] = lambda m=m: journal_only(m, stamp_side[m], with_stamps=True)
+    for fn in side_cases.values():
+        for _ in range(5):
+            fn()
+    side_times: dict[str, list[float]] = {key: [] for key in side_cases}
     for _ in range(rounds):
         for m in sizes:
             committed[m].append(C.median(C.time_calls(lambda: prop(engines[m], False), k)))
             dry[m].append(C.median(C.time_calls(lambda: prop(engines[m], True), k)))
-        for m in (sizes[0], sizes[-1]):
-            jour[m].append(C.median(C.time_calls(lambda: journal_only(engines[m], side[m]), max(3, k // 3))))
+        for key, seconds in interleaved(side_cases, k).items():
+            side_times[key].append(seconds)
     small = sizes[0]
     for m in sizes:
         row("scale", f"{m:>4} models: one-model change, committed", committed[m],
@@ -422,10 +463,18 @@ def bench_scale(quick: bool, profile: bool) -> None:
     for m in sizes:
         row("scale", f"{m:>4} models: one-model change, dry run", dry[m],
             ratio=[a / b for a, b in zip(dry[m], dry[small])], goal=SCALE_GOAL if m == sizes[-1] else None)
-    for m in (sizes[0], sizes[-1]):
-        row("scale", f"{m:>4} models: the journal commit alone (same revision)", jour[m],
-            ratio=[a / b for a, b in zip(jour[m], jour[small])],
-            note="floor of a committed propagation: SQLite WAL, synchronous=FULL" if m == small else "")
+    for key, label, note in [
+            ("sync", "the journal commit alone (same revision)",
+             "floor of a committed propagation: SQLite WAL, synchronous=FULL; every model's version passed"),
+            ("stamps", "the same, every model's version and fingerprint", ""),
+            ("nosync", "the same commit without the fsync (synchronous=OFF)", "the journal's own work")]:
+        if f"{key}{small}" not in side_times:
+            continue
+        for m in ends:
+            xs, floor = side_times[f"{key}{m}"], side_times[f"{key}{small}"]
+            row("scale", f"{m:>4} models: {label}", xs, ratio=[a / b for a, b in zip(xs, floor)],
+                goal=JOURNAL_SCALE_GOAL if m == sizes[-1] and key != "nosync" else None,
+                note=note if m == small else "")
     if profile:
         m = sizes[-1]
         prof = cProfile.Profile()
@@ -445,7 +494,7 @@ def bench_scale(quick: bool, profile: bool) -> None:
     for e in engines.values():
         e.close()
         e.journal.close()
-    for j in side.values():
+    for j in [*side.values(), *nosync.values(), *stamp_side.values()]:
         j.close()
 
 
