@@ -10,6 +10,7 @@
     ├── ConvergenceError    a coupled loop did not converge
     ├── DrivenValueError    a connection drives an input outside what its spec allows
     ├── JournalError        the journal cannot be used or cannot record (not a journal, disk full)
+    ├── IncompatibleModel   a model came back with an interface the project cannot bind
     └── ModelError          a model failed while evaluating
         ├── AnalysisError       the model cannot compute for these inputs (recoverable)
         ├── InvalidReply        the model's host replied with what its interface does not declare
@@ -104,6 +105,17 @@ class DrivenValueError(LoomError):
     """A connection drives an input to a value its spec refuses (out of bounds, wrong shape)."""
 
     reason = "DRIVEN_INPUT_INVALID"
+
+
+class IncompatibleModel(LoomError):
+    """A model's host describes an interface the project no longer binds (it was changed under the journal)."""
+
+    reason = "MODEL_INTERFACE_INCOMPATIBLE"
+
+    @classmethod
+    def of(cls, model: str, address: str, what: str, why: str) -> IncompatibleModel:
+        return cls(f"{model} at {address} changed ({what}) and the project no longer binds it: {why}",
+                   metadata={"model": model, "address": address, "change": what})
 
 
 class ModelError(LoomError):

@@ -30,6 +30,7 @@ _CODES: list[tuple[type[E.LoomError], grpc.StatusCode]] = [
     (E.ConvergenceError, grpc.StatusCode.FAILED_PRECONDITION),
     (E.DrivenValueError, grpc.StatusCode.FAILED_PRECONDITION),
     (E.JournalError, grpc.StatusCode.INTERNAL),
+    (E.IncompatibleModel, grpc.StatusCode.FAILED_PRECONDITION),
     (E.AnalysisError, grpc.StatusCode.FAILED_PRECONDITION),
     (E.InvalidReply, grpc.StatusCode.INTERNAL),
     (E.ModelUnavailable, grpc.StatusCode.UNAVAILABLE),

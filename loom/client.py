@@ -76,6 +76,41 @@ class GrpcModelClient(ModelClient):
             self._interface = codec.interface_from_proto(resp.interface, who=self.name)
         return self._interface
 
+    def refresh(self, *, timeout: float | None = 10.0) -> Interface:
+        """The interface, asked for again (the host may have restarted as another version)."""
+        self._interface = None
+        return self.describe(timeout=timeout)
+
+    def watch_reconnects(self, callback: Callable[[GrpcModelClient], None]) -> None:
+        """Call ``callback(self)``, on a thread of its own, whenever the connection comes back after it was lost.
+
+        A host that went away and came back may be another version of the model:
+        the solver then asks for its interface again and re-solves if it changed.
+        The channel is told to reconnect as soon as it is lost, so this happens
+        when the host is back, not at the next propagation.
+        """
+        ready = {"once": False, "lost": False}
+        lost_states = (grpc.ChannelConnectivity.IDLE, grpc.ChannelConnectivity.TRANSIENT_FAILURE)
+
+        def reconnect() -> None:
+            try:
+                grpc.channel_ready_future(self._channel).result()
+            except (grpc.FutureCancelledError, ValueError):  # the channel was closed
+                pass
+
+        def on_state(state: grpc.ChannelConnectivity) -> None:
+            if state is grpc.ChannelConnectivity.READY:
+                if ready["lost"]:
+                    ready["lost"] = False
+                    threading.Thread(target=callback, args=(self,), name=f"loom-reconnected-{self.name}",
+                                     daemon=True).start()
+                ready["once"] = True
+            elif state in lost_states and ready["once"] and not ready["lost"]:
+                ready["lost"] = True
+                threading.Thread(target=reconnect, name=f"loom-reconnect-{self.name}", daemon=True).start()
+
+        self._channel.subscribe(on_state, try_to_connect=True)
+
     def evaluate(self, inputs, *, timeout=None, outputs=()):  # noqa: ANN001
         interface = self.describe()
         request = model_pb2.EvaluateModelRequest(inputs=codec.encode_values(interface, inputs),
@@ -117,6 +152,17 @@ class ReplicatedModelClient(ModelClient):
         assert last is not None
         raise last
 
+    def refresh(self, *, timeout: float | None = 10.0) -> Interface:
+        """The interface, asked for again of every replica; the first that answers says it."""
+        for replica in self.replicas:
+            replica._interface = None
+        return self.describe(timeout=timeout)
+
+    def watch_reconnects(self, callback: Callable[[ReplicatedModelClient], None]) -> None:
+        """``callback(self)`` whenever any replica's connection comes back (see GrpcModelClient)."""
+        for replica in self.replicas:
+            replica.watch_reconnects(lambda _replica: callback(self))
+
     def evaluate(self, inputs, *, timeout=None, outputs=()):  # noqa: ANN001
         with self._lock:
             order = sorted(range(len(self.replicas)), key=lambda i: self._busy[i])
@@ -152,6 +198,8 @@ class Revision:
     changes: list[ValueChange]
     timings: dict[str, float]
     change_count: int
+    #: model -> (version, interface fingerprint) of every model that produced this revision's values.
+    models: dict[str, tuple[str, str]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -230,6 +278,7 @@ def _revision_from_proto(r: solver_pb2.RevisionInfo) -> Revision:
         change_set={c.path: from_proto(c.value) for c in r.change_set},
         changes=[_change_from_proto(c) for c in r.changes],
         timings={t.model: t.duration.ToNanoseconds() / 1e9 for t in r.timings}, change_count=r.change_count,
+        models={m.model: (m.version, m.fingerprint) for m in r.models},
     )
 
 
@@ -401,6 +450,14 @@ class SolverClient:
         if base_revision is not None:
             request.base_revision = base_revision
         r = self._call(self._stub.RevertRevision, request)
+        return _revision_from_proto(r.revision) if r.HasField("revision") else None
+
+    def resolve(self, *, author: str = "", message: str = "", base_revision: int | None = None) -> Revision | None:
+        """Evaluate every model again from the head's free inputs; the new revision, None if nothing changed."""
+        request = solver_pb2.ResolveProjectRequest(author=author, message=message)
+        if base_revision is not None:
+            request.base_revision = base_revision
+        r = self._call(self._stub.ResolveProject, request)
         return _revision_from_proto(r.revision) if r.HasField("revision") else None
 
     def wait_ready(self, *, timeout: float = 30.0) -> None:

@@ -37,15 +37,15 @@ from typing import Any
 
 import numpy as np
 
-from ._exceptions import (ConflictError, ConvergenceError, DrivenValueError, JournalError, LoomError, ModelError,
-                          NotFoundError, ValidationError)
+from ._exceptions import (ConflictError, ConvergenceError, DrivenValueError, IncompatibleModel, JournalError,
+                          LoomError, ModelError, NotFoundError, ValidationError)
 from .evaluation import ModelClient, check_reply
 from .events import (Change, Committed, Event, Failed, LoopIteration, ModelFinished, ModelStarted, Outcome,
                      ValueChange)
-from .journal import ChangeEntry, Journal, ValueChangeEntry
+from .journal import ChangeEntry, Journal, ModelStamp, ValueChangeEntry
 from .paths import split_path as _split
-from .project import BoundProject
-from .types import ParameterSpec, ValueType
+from .project import BoundProject, bind
+from .types import Interface, ParameterSpec, ValueType
 from .units import UnitError, conversion, parse_quantity
 from .values import accepts, check_value, kind_word, normalize, same, type_of
 
@@ -65,13 +65,23 @@ class Engine:
 
     def __init__(self, project: BoundProject, clients: Mapping[str, ModelClient], journal: Journal,
                  *, workers: int = 8) -> None:
-        self.project = project
         self.clients = dict(clients)
         self.journal = journal
-        self.settings = project.project.settings
         self._commit_lock = threading.Lock()
         self._changed = threading.Condition()
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="loom-eval")
+        #: Why the engine refuses to propagate (a model came back with an interface the project cannot bind).
+        self.refusal: LoomError | None = None
+        self._bind(project)
+        #: The committed (head, state), published as one pair: readers and dry runs take it without a lock,
+        #: and a commit replaces it whole, after the journal has the revision.  The dict is never changed.
+        self._current: tuple[int, Mapping[str, Any]] = (journal.head(), {})
+        self._load_state()
+
+    def _bind(self, project: BoundProject) -> None:
+        """Everything derived from the bound project, computed once: it is on the path of every propagation."""
+        self.project = project
+        self.settings = project.project.settings
         self._free = set(project.free_inputs)
         self._driven = {c.target for c in project.connections}
         self._conns_from: dict[str, list] = {}
@@ -86,10 +96,74 @@ class Engine:
         #: Memos of the downstream closure and the schedule, keyed by what they were asked for.
         self._plans: dict[frozenset[str], list[list[tuple[str, ...]]]] = {}
         self._plans_lock = threading.Lock()
-        #: The committed (head, state), published as one pair: readers and dry runs take it without a lock,
-        #: and a commit replaces it whole, after the journal has the revision.  The dict is never changed.
-        self._current: tuple[int, Mapping[str, Any]] = (journal.head(), {})
-        self._load_state()
+
+    # -- which models produced the state ---------------------------------------------
+    def stamps(self) -> dict[str, ModelStamp]:
+        """Each model's version and interface fingerprint as the project is bound now."""
+        return {m: ModelStamp(i.version, i.fingerprint) for m, i in self.project.interfaces.items()}
+
+    def drift(self) -> list[str]:
+        """How the bound models differ from those the journal says produced its values, e.g. "cost 1 → 2"."""
+        recorded = self.journal.models() if self.head else {}
+        out = []
+        for model, interface in self.project.interfaces.items():
+            stamp = recorded.get(model)
+            if stamp is None:
+                continue  # never evaluated yet: the initial solve covers it
+            if stamp.version != interface.version:
+                out.append(f"{model} {stamp.version} → {interface.version}")
+            elif stamp.fingerprint and stamp.fingerprint != interface.fingerprint:
+                out.append(f"{model} interface changed")
+        return out
+
+    def rebind(self, project: BoundProject) -> None:
+        """Take a project bound to new interfaces (a model restarted as a new version); the state keeps every
+        value whose parameter still exists.  Clears a refusal."""
+        with self._commit_lock:
+            self._bind(project)
+            self.refusal = None
+            self._load_state()
+
+    def model_changed(self, name: str, interface: Interface) -> Outcome | None:
+        """Model ``name`` came back (its host restarted) describing ``interface``.
+
+        The same interface: nothing to do.  One the project still binds: re-bind, then
+        re-solve from the head's free inputs as a new revision ("re-solve: cost 1 → 2").
+        One it cannot bind: :class:`IncompatibleModel` naming the model, its address and
+        what changed, and every propagation fails with it until the model comes back right.
+        """
+        bound = self.project.interfaces[name]
+        if interface.fingerprint == bound.fingerprint and self.refusal is None:
+            return None
+        what = interface_changes(bound, interface)
+        try:
+            project = bind(self.project.project, {**self.project.interfaces, name: interface})
+        except LoomError as exc:
+            error = IncompatibleModel.of(name, self._address(name), what, exc.message)
+            self.refuse(error)
+            raise error from exc
+        self.rebind(project)
+        if interface.fingerprint == bound.fingerprint:
+            return None  # it came back as it was bound before the refusal
+        return self.resolve(message=f"re-solve: {name} {what}")
+
+    def _address(self, name: str) -> str:
+        return getattr(self.clients.get(name), "address", "in-process")
+
+    def catch_up(self) -> list[Outcome]:
+        """Bring the journal up to the models, at start: solve what has no value yet (a new journal, a new
+        model), then re-solve if a model's version or interface differs from what produced the journal."""
+        done = []
+        if self.needs_initial_solve():
+            done.append(self.initial_solve())
+        drift = self.drift()
+        if drift:
+            done.append(self.resolve(message=f"re-solve: {', '.join(drift)}"))
+        return done
+
+    def refuse(self, error: LoomError) -> None:
+        """Fail every propagation with ``error`` until :meth:`rebind` (a model the project cannot bind)."""
+        self.refusal = error
 
     @property
     def head(self) -> int:
@@ -126,16 +200,21 @@ class Engine:
                 self._unrecorded.add(path)
         self._current = (self.head, state)
 
-    def state_at(self, revision: int) -> dict[str, Any]:
-        """Every parameter's value at ``revision``; 0 is every input at its default (outputs unknown)."""
+    def state_at(self, revision: int, *, paths: Iterable[str] | None = None, blob_data: bool = True) -> dict[str, Any]:
+        """Every parameter's value at ``revision`` (or those of ``paths``); 0 is every input at its default.
+
+        Without ``blob_data`` blobs carry their hash and size only: what comparing needs, and
+        all a journal keeps of blobs it pruned.
+        """
         head, state = self._current
         if revision < 0 or revision > head:
             raise NotFoundError(f"revision {revision}: no such revision (the head is {head})")
+        wanted = None if paths is None else set(paths)
         if revision == head:
-            return dict(state)
-        at = {p: s.default for p, s in self._specs() if s.is_input}
+            return {p: v for p, v in state.items() if wanted is None or p in wanted}
+        at = {p: s.default for p, s in self._specs() if s.is_input and (wanted is None or p in wanted)}
         if revision:
-            at.update(self.journal.state(revision))
+            at.update(self.journal.state(revision, paths=wanted, blob_data=blob_data))
         return at
 
     def needs_initial_solve(self) -> bool:
@@ -149,6 +228,18 @@ class Engine:
         return self._run({}, seeds=seeds, force=missing, dry_run=False, base_revision=None,
                          author="loom", message="initial solve", emit=emit)
 
+    def resolve(self, *, author: str = "loom", message: str = "re-solve", base_revision: int | None = None,
+                emit: Emit = _noop) -> Outcome:
+        """Evaluate every model again from the head's free inputs; commit what differs as a new revision.
+
+        For a model whose formula changed under the same journal (a new version, an
+        interface that still binds): the journal's values were computed by the old one.
+        """
+        everything = set(self.project.interfaces)
+        seeds = [f"{m}.{s.name}" for m in everything for s in self.project.interfaces[m].inputs]
+        return self._run({}, seeds=seeds, force=everything, dry_run=False, base_revision=base_revision,
+                         author=author, message=message, emit=emit, record_models=True)
+
     def values(self, paths: Iterable[str] = (), *, revision: int | None = None) -> tuple[int, dict[str, Any]]:
         """(revision, {path: value}) for ``paths`` (a bare model name means all its parameters).
 
@@ -157,14 +248,14 @@ class Engine:
         wanted = self._resolve_paths(paths)
         head, state = self._current  # one pair: the values and the revision they belong to
         if revision is not None and revision != head:
-            state = self.state_at(revision)
+            state = self.state_at(revision, paths=wanted)
         else:
             revision = head
         return revision, {p: state[p] for p in wanted if p in state}
 
     def diff(self, a: int, b: int) -> list[ValueChange]:
         """Every value that differs between revisions ``a`` and ``b``, sorted by path; 0 is the defaults."""
-        old, new = self.state_at(a), self.state_at(b)
+        old, new = self.state_at(a, blob_data=False), self.state_at(b, blob_data=False)
         return [ValueChange(p, old.get(p), new[p], self._unit(p)) for p in sorted(new)
                 if p not in old or not same(old[p], new[p])]
 
@@ -299,7 +390,7 @@ class Engine:
         The models may have tightened their specs since: a past value they refuse
         now fails the revert whole (ValidationError naming each), and nothing changes.
         """
-        past = self.state_at(revision)
+        past = self.state_at(revision, paths=self.project.free_inputs)
         target = {p: past[p] for p in self.project.free_inputs if p in past}
         problems = [problem for p, v in target.items() for problem in check_value(self.spec(p), v, path=p)]
         if problems:
@@ -348,7 +439,10 @@ class Engine:
 
     def _run(self, values: dict[str, Any], *, seeds: list[str], force: set[str], dry_run: bool,
              base_revision: int | None, author: str, message: str, emit: Emit,
-             wanted: dict[str, frozenset[str] | None] | None = None) -> Outcome:
+             wanted: dict[str, frozenset[str] | None] | None = None, record_models: bool = False) -> Outcome:
+        if self.refusal is not None:
+            emit(Failed(self.refusal))
+            raise self.refusal
         if dry_run:  # against the committed pair of the moment; never waits for a commit in progress
             head, state = self._current
             self._check_base(base_revision, head)
@@ -356,7 +450,8 @@ class Engine:
         with self._commit_lock:
             head, state = self._current
             self._check_base(base_revision, head)
-            return self._propagate(state, head, values, seeds, force, False, author, message, emit)
+            return self._propagate(state, head, values, seeds, force, False, author, message, emit,
+                                   record_models=record_models)
 
     @staticmethod
     def _check_base(base_revision: int | None, head: int) -> None:
@@ -366,7 +461,7 @@ class Engine:
 
     def _propagate(self, state: Mapping[str, Any], head: int, values: dict[str, Any], seeds: list[str],
                    force: set[str], dry_run: bool, author: str, message: str, emit: Emit,
-                   wanted: dict[str, frozenset[str] | None] | None = None) -> Outcome:
+                   wanted: dict[str, frozenset[str] | None] | None = None, record_models: bool = False) -> Outcome:
         started = time.perf_counter()
         run = _Run(self, state, emit, wanted)
         for path, value in values.items():
@@ -395,7 +490,8 @@ class Engine:
         changes = sorted(((p, state.get(p), v) for p, v in run.overlay.items()
                           if (p not in state or not same(state[p], v)) and run.reports(p)), key=lambda c: c[0])
         revision = head
-        if changes and not dry_run:
+        # A re-solve is recorded even when every value came out the same: the models that produced them changed.
+        if (changes or record_models) and not dry_run:
             pending = sorted(self._unrecorded - {p for p, _, _ in changes})
             changes = sorted(changes + [(p, None, state[p]) for p in pending], key=lambda c: c[0])
             try:
@@ -403,7 +499,8 @@ class Engine:
                     changes=[ValueChangeEntry(p, old, new, self._unit(p), self._type(p)) for p, old, new in changes],
                     change_set=[ChangeEntry(p, v, self._unit(p), self._type(p)) for p, v in values.items()],
                     author=author, message=message, timings=dict(run.timings), base_revision=head,
-                    model_versions={m: self.project.interfaces[m].version for m in run.timings})
+                    models={m: ModelStamp(self.project.interfaces[m].version, self.project.interfaces[m].fingerprint)
+                            for m in (self.project.interfaces if record_models else run.timings)})
             except LoomError as exc:
                 emit(_failed(exc))
                 raise
@@ -479,6 +576,51 @@ class Engine:
             for client in self.clients.values():
                 client.close()
             self.journal.close()
+
+
+def explain_unbindable(journal: Journal, interfaces: Mapping[str, Interface], addresses: Mapping[str, str],
+                       error: LoomError) -> LoomError:
+    """``error`` (the project does not bind) as :class:`IncompatibleModel` when a model changed since the journal
+    recorded it: naming the model, its address and what changed.  ``error`` itself when none did."""
+    recorded = journal.models() if journal.head() else {}
+    paths = set(journal.state()) if recorded else set()
+    for model, interface in interfaces.items():
+        stamp = recorded.get(model)
+        if stamp is None or (stamp.fingerprint == interface.fingerprint and stamp.version == interface.version):
+            continue
+        before = {_split(p).name for p in paths if _split(p).model == model}
+        after = {p.name for p in interface.parameters}
+        parts = [f"removed {name}" for name in sorted(before - after)] + \
+                [f"added {name}" for name in sorted(after - before)]
+        version = f"{stamp.version} → {interface.version}" if stamp.version != interface.version else ""
+        what = ": ".join(filter(None, [version, "; ".join(parts)])) or "interface changed"
+        return IncompatibleModel.of(model, addresses.get(model, "?"), f"{what} since revision {stamp.revision}",
+                                    error.message)
+    return error
+
+
+def interface_changes(old: Interface, new: Interface) -> str:
+    """What differs between two interfaces of one model, in a few words: "1 → 2", "1 → 2: removed output mass"."""
+    parts = []
+    before, after = {p.name: p for p in old.parameters}, {p.name: p for p in new.parameters}
+    for name in sorted(set(before) - set(after)):
+        parts.append(f"removed {before[name].causality.name.lower()} {name}")
+    for name in sorted(set(after) - set(before)):
+        parts.append(f"added {after[name].causality.name.lower()} {name}")
+    for name in sorted(set(before) & set(after)):
+        a, b = before[name], after[name]
+        if a.causality != b.causality:
+            parts.append(f"{name} is now an {b.causality.name.lower()}")
+        if a.type != b.type:
+            parts.append(f"{name} {kind_word(a.type)} → {kind_word(b.type)}")
+        if a.unit != b.unit:
+            parts.append(f"{name} in {a.unit or 'no unit'} → {b.unit or 'no unit'}")
+        if (a.minimum, a.maximum, a.shape, a.choices) != (b.minimum, b.maximum, b.shape, b.choices):
+            parts.append(f"{name} bounds changed")
+    detail = "; ".join(parts)
+    if old.version != new.version:
+        return f"{old.version} → {new.version}" + (f": {detail}" if detail else "")
+    return detail or "interface changed"
 
 
 def _failed(exc: LoomError) -> Failed:

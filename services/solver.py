@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import logging
 import queue
 import sys
@@ -25,9 +26,11 @@ from typing import Any
 
 import grpc
 from google.protobuf import duration_pb2
+from grpc_health.v1 import health_pb2
+from grpc_health.v1.health import HealthServicer
 
 from loom import codec
-from loom._exceptions import LoomError, ModelTimeout, ModelUnavailable
+from loom._exceptions import IncompatibleModel, LoomError, ModelTimeout, ModelUnavailable
 from loom._status import status_proto
 from loom.client import GrpcModelClient, ReplicatedModelClient
 from loom.codec import from_proto, to_proto
@@ -35,7 +38,7 @@ from loom.evaluation import ModelClient
 from loom.events import Change, Committed, Event, LoopIteration, ModelFinished, ModelStarted, ValueChange
 from loom.journal import Journal
 from loom.project import bind, load_project
-from loom.solver import Engine
+from loom.solver import Engine, explain_unbindable
 from loom.types import ValueType
 from loom.v1 import parameter_pb2 as pb
 from loom.v1 import solver_pb2 as spb
@@ -52,6 +55,7 @@ SOLVER_WORKERS = 64
 #: Seconds the solver waits for every model to answer at start-up.
 CONNECT_TIMEOUT = 60.0
 _DONE = object()
+SERVICE = spb.DESCRIPTOR.services_by_name["SolverService"].full_name
 
 
 def value_to_proto(engine: Engine, path: str, value: Any, *, blob_data: bool = False) -> pb.ParameterValue:
@@ -113,6 +117,8 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
             info.change_set.add(path=c.path, value=to_proto(c.value, c.type, blob_data=False), unit=c.unit)
         for t in record.timings:
             info.timings.add(model=t.model, duration=duration(t.seconds), evaluations=t.evaluations)
+        for model, stamp in sorted(record.models.items()):
+            info.models.add(model=model, version=stamp.version, fingerprint=stamp.fingerprint)
         if include_changes:
             project = self.engine.project
             info.changes.extend(change_to_proto(ValueChange(c.path, c.old, c.new, project.spec(c.path).unit),
@@ -218,6 +224,18 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
         return spb.RevertRevisionResponse(revision=self._revision_info(record, include_changes=True))
 
 
+    @rpc
+    def ResolveProject(self, request, context):  # noqa: N802, ANN001
+        before = self.engine.head
+        outcome = self.engine.resolve(
+            author=request.author or context.peer(), message=request.message or "re-solve",
+            base_revision=request.base_revision if request.HasField("base_revision") else None)
+        if outcome.revision == before:
+            return spb.ResolveProjectResponse()
+        record = self.engine.journal.revision(outcome.revision)
+        return spb.ResolveProjectResponse(revision=self._revision_info(record, include_changes=True))
+
+
 def connect(project_path: str | Path, addresses: Mapping[str, Sequence[str]], *, state_dir: str | Path | None = None,
             timeout: float = CONNECT_TIMEOUT) -> tuple[Engine, dict[str, ModelClient]]:
     """Load the project, reach every model, bind, open the journal: a ready Engine.
@@ -248,15 +266,52 @@ def connect(project_path: str | Path, addresses: Mapping[str, Sequence[str]], *,
                         c.close()
                     raise
                 time.sleep(0.1)
-    try:
-        bound = bind(project, interfaces)
-    except LoomError:
-        for c in clients.values():
-            c.close()
-        raise
     project.state_dir.mkdir(parents=True, exist_ok=True)
     journal = Journal(project.state_dir / "journal.sqlite3")
+    try:
+        bound = bind(project, interfaces)
+    except LoomError as exc:
+        error = explain_unbindable(journal, interfaces, {n: getattr(c, "address", "") for n, c in clients.items()},
+                                   exc)
+        journal.close()
+        for c in clients.values():
+            c.close()
+        raise error from exc
     return Engine(bound, clients, journal), clients
+
+
+def watch_models(engine: Engine, health: HealthServicer | None = None) -> None:
+    """Whenever a model's connection comes back, ask it for its interface again: the engine re-solves if it is
+    another version, or refuses to propagate if the project cannot bind it — and the solver's health then says
+    NOT_SERVING, until the model comes back right."""
+    for name, client in engine.clients.items():
+        watch = getattr(client, "watch_reconnects", None)
+        if watch is not None:
+            watch(functools.partial(_reconnected, engine, name, health))
+
+
+def _serving(health: HealthServicer | None, serving: bool) -> None:
+    status = health_pb2.HealthCheckResponse.SERVING if serving else health_pb2.HealthCheckResponse.NOT_SERVING
+    if health is not None:
+        for service in ("", SERVICE):
+            health.set(service, status)
+
+
+def _reconnected(engine: Engine, name: str, health: HealthServicer | None, client: ModelClient) -> None:
+    try:
+        interface = client.refresh()  # type: ignore[attr-defined]
+        outcome = engine.model_changed(name, interface)
+    except IncompatibleModel as exc:
+        log.error("%s", exc.message)
+        _serving(health, False)
+        return
+    except LoomError as exc:  # it went away again before it answered: the next reconnect asks again
+        log.warning("%s", exc.message)
+        return
+    if engine.refusal is None:
+        _serving(health, True)
+    if outcome is not None:
+        log.info("%s: revision %d", outcome.message, outcome.revision)
 
 
 def build_server(engine: Engine, *, address: str = "127.0.0.1:0", workers: int = SOLVER_WORKERS):
@@ -296,10 +351,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("a project file is required")
     try:
         engine, _ = connect(args.project, parse_addresses(args.model), state_dir=args.state_dir)
-        if engine.needs_initial_solve():
-            outcome = engine.initial_solve()
-            log.info("initial solve: revision %d, %d values", outcome.revision, len(outcome.changes))
+        for outcome in engine.catch_up():
+            log.info("%s: revision %d, %d values", outcome.message, outcome.revision, len(outcome.changes))
         server, port, health = build_server(engine, address=f"{args.host}:{args.port}", workers=args.workers)
+        watch_models(engine, health)
     except (LoomError, OSError) as exc:
         print(f"loom-solver: {exc}", file=sys.stderr)
         return 2

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
-from loom import AnalysisError
+from loom import AnalysisError, Model
 from loom.function import func_model
 
 
@@ -46,3 +47,21 @@ def whoami(x: float = 0.0, seconds: float = 0.0) -> tuple[float, float]:
 
 Who = (func_model(whoami, name="Who").input("x").input("seconds", unit="s", minimum=0)
        .output("y").output("pid").build())
+
+
+class Versioned(Model):
+    """y = gain * x, whose version, gain and output name come from a file read when the host starts:
+    a model whose formula is edited between two runs of the same project."""
+
+    def __init__(self, **options) -> None:  # noqa: ANN003
+        words = Path(options["file"]).read_text().split()
+        self.version, self.gain = words[0], float(words[1])
+        self.output = words[2] if len(words) > 2 else "y"
+        super().__init__(**options)
+
+    def setup(self) -> None:
+        self.add_input("x", default=1.0)
+        self.add_output(self.output)
+
+    def evaluate(self, inputs):  # noqa: ANN001, ANN201
+        return {self.output: self.gain * inputs["x"]}

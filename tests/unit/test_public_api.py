@@ -11,7 +11,7 @@ import loom
 def test_the_public_names_are_pinned():
     assert loom.__all__ == [
         "AnalysisError", "Blob", "Causality", "ConflictError", "ConvergenceError", "DeclarationError",
-        "DrivenValueError", "ExpressionError", "InvalidReply", "Interface", "JournalError", "LoomError", "Model",
+        "DrivenValueError", "ExpressionError", "IncompatibleModel", "InvalidReply", "Interface", "JournalError", "LoomError", "Model",
         "ModelError", "ModelTimeout", "ModelUnavailable", "NotFoundError", "ParameterSpec", "ProjectError", "UnitError",
         "ValidationError", "ValueType", "func_model",
     ]

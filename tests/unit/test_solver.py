@@ -330,3 +330,17 @@ def test_every_reply_is_checked_against_the_bound_interface_and_a_bad_one_commit
     assert err.value.model == "source" and err.value.metadata["output"] == problem.partition(":")[0]
     assert isinstance(events[-1], Failed) and events[-1].error is err.value
     assert e.state == before and e.head == 1 and e.journal.head() == 1
+
+
+def test_what_changed_between_two_interfaces_is_said_in_a_few_words():
+    from loom.function import func_model
+    from loom.solver import interface_changes
+
+    old = func_model(lambda x=1.0: x, name="M").input("x", unit="mm").output("y").build()().interface
+    bumped = dataclasses.replace(old, version="2")
+    renamed = func_model(lambda x=1.0: x, name="M").input("x", unit="m").output("z").build()().interface
+    assert interface_changes(old, bumped) == "1 → 2"
+    assert interface_changes(old, dataclasses.replace(renamed, version="3")) == (
+        "1 → 3: removed output y; added output z; x in mm → m")
+    assert interface_changes(old, renamed) == "removed output y; added output z; x in mm → m"
+    assert interface_changes(old, old) == "interface changed"
