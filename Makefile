@@ -10,7 +10,7 @@ HEALTH_PROBE_VERSION := v0.4.63
 NODE_HOST := tests/integration/hosts/node
 export PATH := $(CURDIR)/$(BIN):$(TOOLS):$(PATH)
 
-.PHONY: setup proto tools mbpoll node-hosts lint test test-unit test-integration demo bench clean
+.PHONY: setup proto tools mbpoll node-hosts lint contract-release test test-unit test-integration demo bench clean
 
 setup: $(VENV)/.installed proto
 
@@ -49,10 +49,20 @@ $(GOOGLE_RPC)/status.proto: $(VENV)/.installed
 	mkdir -p $(GOOGLE_RPC)
 	cp $$($(BIN)/python -c 'import google.rpc.status_pb2 as s, pathlib; print(pathlib.Path(s.__file__).parent)')/{status,code,error_details}.proto $(GOOGLE_RPC)/
 
+# The released contract: buf breaking compares proto/ with it, so an accidental break fails `make lint`
+# and a deliberate one is a visible edit of proto/released.json (`make contract-release`).
+RELEASED := proto/released.json
+
 lint: setup tools $(GOOGLE_RPC)/status.proto
 	$(TOOLS)/buf lint
+	$(TOOLS)/buf format --diff --exit-code
+	$(TOOLS)/buf build --exclude-source-info -o $(CURDIR)/.tools/contract.json
+	$(TOOLS)/buf breaking $(CURDIR)/.tools/contract.json --against $(RELEASED) --exclude-imports
 	$(BIN)/ruff check .
 	$(BIN)/python scripts/lint_imports.py
+
+contract-release: tools $(GOOGLE_RPC)/status.proto
+	$(TOOLS)/buf build --exclude-source-info -o $(RELEASED)
 
 test: setup lint node-hosts
 	$(BIN)/python -m pytest
