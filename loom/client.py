@@ -200,6 +200,8 @@ class Revision:
     change_count: int
     #: model -> (version, interface fingerprint) of every model that produced this revision's values.
     models: dict[str, tuple[str, str]] = field(default_factory=dict)
+    #: path -> the change as its author wrote it, for entries given in another unit ("45 ft").
+    typed: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -278,7 +280,7 @@ def _revision_from_proto(r: solver_pb2.RevisionInfo) -> Revision:
         change_set={c.path: from_proto(c.value) for c in r.change_set},
         changes=[_change_from_proto(c) for c in r.changes],
         timings={t.model: t.duration.ToNanoseconds() / 1e9 for t in r.timings}, change_count=r.change_count,
-        models={m.model: (m.version, m.fingerprint) for m in r.models},
+        models={m.model: (m.version, m.fingerprint) for m in r.models}, typed=dict(r.typed_changes),
     )
 
 

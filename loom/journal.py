@@ -119,6 +119,7 @@ CREATE TABLE change_sets (
     unit     TEXT    NOT NULL,
     value    BLOB    NOT NULL,
     blob     TEXT    REFERENCES blobs (sha256),
+    typed    TEXT    NOT NULL DEFAULT '',
     PRIMARY KEY (revision, position)
 );
 CREATE TABLE timings (
@@ -200,14 +201,17 @@ class ChangeEntry:
     """One entry of a change set as requested, after unit conversion.
 
     ``type`` tells the journal which kind to store (text or choice, real or
-    integer); entries read back carry the kind they were stored with.  Entries
-    compare by path, unit and value (arrays elementwise), not by ``type``.
+    integer); entries read back carry the kind they were stored with.  ``typed``
+    is the entry as its author wrote it when that was in another unit (``"45 ft"``),
+    empty otherwise.  Entries compare by path, unit and value (arrays elementwise),
+    not by ``type`` or ``typed``.
     """
 
     path: str
     value: Any
     unit: str = ""
     type: ValueType | None = None
+    typed: str = ""
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, ChangeEntry):
@@ -741,8 +745,9 @@ class Journal:
                       new.value, None if old is None else old.blob_sha256, new.blob_sha256)
                      for path, unit, old, new in rows])
                 conn.executemany(
-                    "INSERT INTO change_sets (revision, position, path, unit, value, blob) VALUES (?, ?, ?, ?, ?, ?)",
-                    [(revision, i, item.path, item.unit, enc.value, enc.blob_sha256)
+                    "INSERT INTO change_sets (revision, position, path, unit, value, blob, typed) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?)",
+                    [(revision, i, item.path, item.unit, enc.value, enc.blob_sha256, item.typed)
                      for i, (item, enc) in enumerate(requested)])
                 conn.executemany(
                     "INSERT INTO timings (revision, position, model, seconds, evaluations) VALUES (?, ?, ?, ?, ?)",
@@ -769,7 +774,7 @@ class Journal:
         out_set = []
         for item, enc in requested:
             value, kind = stored(enc)
-            out_set.append(ChangeEntry(item.path, value, item.unit, kind))
+            out_set.append(ChangeEntry(item.path, value, item.unit, kind, item.typed))
         stamped = {m: ModelStamp(*current[m], revision=revision)
                    for m in sorted({t.model for t in timings} | changed.keys()) if m in current}
         return RevisionRecord(
@@ -1060,12 +1065,12 @@ def _records(conn: sqlite3.Connection, low: int, high: int, *, include_changes: 
     """Revisions ``low`` to ``high``, oldest first, each with its change set, timings and stamps."""
     span = {"low": low, "high": high, "blob_data": blob_data}
     change_sets: dict[int, list[ChangeEntry]] = {}
-    for rev, path, unit, value, sha, codec, data in conn.execute(
-            "SELECT c.revision, c.path, c.unit, c.value, c.blob, b.codec, b.data FROM change_sets AS c "
+    for rev, path, unit, value, sha, codec, data, typed in conn.execute(
+            "SELECT c.revision, c.path, c.unit, c.value, c.blob, b.codec, b.data, c.typed FROM change_sets AS c "
             "LEFT JOIN blob_bytes AS b ON :blob_data AND b.sha256 = c.blob "
             "WHERE c.revision BETWEEN :low AND :high ORDER BY c.revision, c.position", span):
         decoded, kind = _value(value, sha=sha, codec=codec, data=data, blob_data=blob_data, path=path, revision=rev)
-        change_sets.setdefault(rev, []).append(ChangeEntry(path, decoded, unit, kind))
+        change_sets.setdefault(rev, []).append(ChangeEntry(path, decoded, unit, kind, typed))
     timings: dict[int, list[TimingEntry]] = {}
     for rev, model, seconds, evaluations in conn.execute(
             "SELECT revision, model, seconds, evaluations FROM timings "

@@ -372,10 +372,13 @@ class Engine:
 
         ``outputs`` (dry runs only) restricts the work to what those outputs need.
         """
+        if isinstance(changes, Mapping):
+            changes = [Change(p, v) for p, v in changes.items()]
+        changes = list(changes)
         values = self.validate(changes)
         wanted = self.needed(outputs, dry_run=dry_run)
         return self._run(values, seeds=list(values), force=set(), dry_run=dry_run, base_revision=base_revision,
-                         author=author, message=message, emit=emit, wanted=wanted)
+                         author=author, message=message, emit=emit, wanted=wanted, typed=_typed(changes, self))
 
     def apply(self, values: Mapping[str, Any], *, dry_run: bool = False, base_revision: int | None = None,
               author: str = "", message: str = "", emit: Emit = _noop) -> Outcome:
@@ -439,7 +442,8 @@ class Engine:
 
     def _run(self, values: dict[str, Any], *, seeds: list[str], force: set[str], dry_run: bool,
              base_revision: int | None, author: str, message: str, emit: Emit,
-             wanted: dict[str, frozenset[str] | None] | None = None, record_models: bool = False) -> Outcome:
+             wanted: dict[str, frozenset[str] | None] | None = None, record_models: bool = False,
+             typed: Mapping[str, str] | None = None) -> Outcome:
         if self.refusal is not None:
             emit(Failed(self.refusal))
             raise self.refusal
@@ -451,7 +455,7 @@ class Engine:
             head, state = self._current
             self._check_base(base_revision, head)
             return self._propagate(state, head, values, seeds, force, False, author, message, emit,
-                                   record_models=record_models)
+                                   record_models=record_models, typed=typed)
 
     @staticmethod
     def _check_base(base_revision: int | None, head: int) -> None:
@@ -461,7 +465,8 @@ class Engine:
 
     def _propagate(self, state: Mapping[str, Any], head: int, values: dict[str, Any], seeds: list[str],
                    force: set[str], dry_run: bool, author: str, message: str, emit: Emit,
-                   wanted: dict[str, frozenset[str] | None] | None = None, record_models: bool = False) -> Outcome:
+                   wanted: dict[str, frozenset[str] | None] | None = None, record_models: bool = False,
+                   typed: Mapping[str, str] | None = None) -> Outcome:
         started = time.perf_counter()
         run = _Run(self, state, emit, wanted)
         for path, value in values.items():
@@ -497,7 +502,8 @@ class Engine:
             try:
                 record = self.journal.commit(
                     changes=[ValueChangeEntry(p, old, new, self._unit(p), self._type(p)) for p, old, new in changes],
-                    change_set=[ChangeEntry(p, v, self._unit(p), self._type(p)) for p, v in values.items()],
+                    change_set=[ChangeEntry(p, v, self._unit(p), self._type(p), (typed or {}).get(p, ""))
+                                for p, v in values.items()],
                     author=author, message=message, timings=dict(run.timings), base_revision=head,
                     models={m: ModelStamp(self.project.interfaces[m].version, self.project.interfaces[m].fingerprint)
                             for m in (self.project.interfaces if record_models else run.timings)})
@@ -621,6 +627,24 @@ def interface_changes(old: Interface, new: Interface) -> str:
     if old.version != new.version:
         return f"{old.version} → {new.version}" + (f": {detail}" if detail else "")
     return detail or "interface changed"
+
+
+def _typed(changes: list[Change], engine: Engine) -> dict[str, str]:
+    """Each scalar entry given in a unit other than its parameter's, as its author wrote it: "45 ft"."""
+    out = {}
+    for c in changes:
+        if not engine.project.has(c.path):
+            continue
+        spec = engine.spec(c.path)
+        value, unit = c.value, c.unit
+        if isinstance(value, str) and not unit and spec.type in (ValueType.REAL, ValueType.INTEGER):
+            try:  # "4.5 mm" sent as text
+                value, unit = parse_quantity(value)
+            except UnitError:
+                continue
+        if unit and unit != spec.unit and isinstance(value, (int, float)) and not isinstance(value, bool):
+            out[c.path] = f"{value:g} {unit}"
+    return out
 
 
 def _failed(exc: LoomError) -> Failed:

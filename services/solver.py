@@ -115,6 +115,8 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
         info.commit_time.FromDatetime(record.committed_at)
         for c in record.change_set:  # the journal kept each value's kind, also of parameters gone since
             info.change_set.add(path=c.path, value=to_proto(c.value, c.type, blob_data=False), unit=c.unit)
+            if c.typed:
+                info.typed_changes[c.path] = c.typed
         for t in record.timings:
             info.timings.add(model=t.model, duration=duration(t.seconds), evaluations=t.evaluations)
         for model, stamp in sorted(record.models.items()):

@@ -344,3 +344,12 @@ def test_what_changed_between_two_interfaces_is_said_in_a_few_words():
         "1 → 3: removed output y; added output z; x in mm → m")
     assert interface_changes(old, renamed) == "removed output y; added output z; x in mm → m"
     assert interface_changes(old, old) == "interface changed"
+
+
+def test_the_journal_keeps_a_change_as_its_author_typed_it(pump: Engine):
+    pump.propagate([change("pipe.static_head", 20.0, "ft"), change("pump.shutoff_head", "45 m"),
+                    change("pump.curve", 4e-5)])
+    entries = {c.path: c for c in pump.journal.revision(2).change_set}
+    assert entries["pipe.static_head"].value == pytest.approx(6.096) and entries["pipe.static_head"].unit == "m"
+    assert entries["pipe.static_head"].typed == "20 ft"
+    assert entries["pump.shutoff_head"].typed == "" and entries["pump.curve"].typed == ""
