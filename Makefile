@@ -81,4 +81,4 @@ bench: setup
 
 clean:
 	-$(BIN)/loom down
-	rm -rf $(VENV) .tools .loom out loom/v1 $(NODE_HOST)/node_modules
+	rm -rf $(VENV) .tools .loom out loom/v1 loom/evolution $(NODE_HOST)/node_modules

@@ -106,7 +106,7 @@ def generation_json(g) -> dict[str, Any]:  # noqa: ANN001
 
 
 def _operator(value: int) -> str:
-    from loom.v1 import evolution_pb2 as epb
+    from loom.evolution.v1 import evolution_pb2 as epb
 
     return epb.Operator.Name(value).removeprefix("OPERATOR_").lower().replace("_", "-")
 

@@ -2,7 +2,7 @@
 
     python -m loom.services.evolution --solver 127.0.0.1:50051 --state-dir .loom/evolution --port 50070
 
-It serves ``loom.v1.EvolutionService`` beside health and reflection, over a
+It serves ``loom.evolution.v1.EvolutionService`` beside health and reflection, over a
 :class:`loom.models.evolution.Workbench` wired to the running project's solver
 (:class:`SolverNetwork`, through the client SDK) and to an SQLite file in its
 state folder (:class:`SqliteSessionStore`), so sessions survive a restart.

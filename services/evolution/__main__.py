@@ -21,7 +21,7 @@ log = logging.getLogger("loom.evolution")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="loom-evolution", description="Serve loom.v1.EvolutionService.")
+    parser = argparse.ArgumentParser(prog="loom-evolution", description="Serve loom.evolution.v1.EvolutionService.")
     parser.add_argument("--solver", default=env_default("solver", ""), help="the solver's host:port (env LOOM_SOLVER)")
     parser.add_argument("--state-dir", default=env_default("evolution_state_dir", ".loom/evolution"),
                         help="folder of the sessions' SQLite file (env LOOM_EVOLUTION_STATE_DIR)")

@@ -1,4 +1,4 @@
-"""``loom.v1.EvolutionService`` over a :class:`loom.models.evolution.Workbench`.
+"""``loom.evolution.v1.EvolutionService`` over a :class:`loom.models.evolution.Workbench`.
 
 Each RPC is request in, one workbench call, response out; the conversions
 between the session model and the messages are the functions below.  Loom's
@@ -28,8 +28,9 @@ from loom.models.evolution import (
     load_spec,
     spec_from_dict,
 )
-from loom.v1 import evolution_pb2 as epb
-from loom.v1 import evolution_pb2_grpc, parameter_pb2
+from loom.evolution.v1 import evolution_pb2 as epb
+from loom.evolution.v1 import evolution_pb2_grpc
+from loom.v1 import parameter_pb2
 from loom.codec import to_proto
 
 from .._server import create_server
@@ -150,7 +151,7 @@ def _rpc(empty: Callable[[], Any]) -> Callable:
 
 # -- the servicer ---------------------------------------------------------------------------------------------------
 class EvolutionServicer(evolution_pb2_grpc.EvolutionServiceServicer):
-    """``loom.v1.EvolutionService`` over a Workbench."""
+    """``loom.evolution.v1.EvolutionService`` over a Workbench."""
 
     def __init__(self, workbench: Workbench) -> None:
         self.workbench = workbench

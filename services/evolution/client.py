@@ -1,6 +1,6 @@
 """EvolutionClient: the evolution service without touching gRPC, for the CLI, tests and benchmarks.
 
-Each method is one RPC and returns its response message (``loom.v1.evolution_pb2``);
+Each method is one RPC and returns its response message (``loom.evolution.v1.evolution_pb2``);
 a failed call raises the :class:`loom.LoomError` it stands for.  Variants are
 named "N" (of the head generation) or "G.N".
 """
@@ -13,8 +13,8 @@ import grpc
 
 from loom._status import to_exception
 from loom.client import DEFAULT_TIMEOUT, channel
-from loom.v1 import evolution_pb2 as epb
-from loom.v1 import evolution_pb2_grpc
+from loom.evolution.v1 import evolution_pb2 as epb
+from loom.evolution.v1 import evolution_pb2_grpc
 
 MODES = {"random": epb.MATING_MODE_RANDOM_SELECTION, "average": epb.MATING_MODE_WEIGHTED_AVERAGE}
 

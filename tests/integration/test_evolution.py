@@ -141,7 +141,7 @@ def test_loom_evolve_from_serve_to_commit(up):
         assert subprocess.run([probe, f"-addr={served['address']}"], capture_output=True, timeout=30).returncode == 0
         listed = subprocess.run([grpcurl, "-plaintext", served["address"], "list"], capture_output=True, text=True,
                                 timeout=30).stdout
-        assert "loom.v1.EvolutionService" in listed and "grpc.health.v1.Health" in listed
+        assert "loom.evolution.v1.EvolutionService" in listed and "grpc.health.v1.Health" in listed
         started = json.loads(run.loom("evolve", "start", str(GENES), "--seed", "5", "--json", check=True).stdout)
         assert started["seed"] == 5 and len(started["members"]) == 9
         ranked = json.loads(run.loom("evolve", "rank", "3+", "5-", "--json", check=True).stdout)

@@ -13,9 +13,14 @@ def _contracts() -> dict[str, dict]:
     return {c["name"]: c for c in config["tool"]["importlinter"]["contracts"]}
 
 
+def generated_packages() -> set[str]:
+    """The packages scripts/gen_proto.py generates from proto/loom/: loom.v1, loom.evolution, ..."""
+    return {f"loom.{d.name}" for d in (ROOT / "proto" / "loom").iterdir() if d.is_dir()}
+
+
 def test_every_core_module_is_forbidden_to_import_the_layers_above():
     core = {f"loom.{p.stem}" for p in (ROOT / "loom").glob("*.py") if p.stem not in ("__init__", "__main__")}
-    core.add("loom.v1")
+    core |= generated_packages()
     contract = next(c for name, c in _contracts().items() if name.startswith("Core imports nothing above it"))
     assert set(contract["source_modules"]) == core
     assert set(contract["forbidden_modules"]) == {"loom.cli", "loom.services", "loom.adapters", "loom.models"}
@@ -26,3 +31,11 @@ def test_the_layers_name_every_mapped_folder():
     mapped = {p for p in config["tool"]["setuptools"]["package-dir"] if p != "loom"}
     layers = next(c for c in _contracts().values() if c["type"] == "layers")["layers"]
     assert {m.strip() for layer in layers for m in layer.split("|")} == mapped
+
+
+def test_every_generated_package_installs():
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    folders = {p.parent.relative_to(ROOT / "proto") for p in (ROOT / "proto" / "loom").rglob("*.proto")}
+    generated = {".".join(f.parts[:n]) for f in folders for n in range(2, len(f.parts) + 1)}
+    assert generated >= {"loom.v1", "loom.evolution", "loom.evolution.v1"}
+    assert generated <= set(config["tool"]["setuptools"]["packages"])
