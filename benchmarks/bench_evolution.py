@@ -6,7 +6,7 @@ Starts the door project (``loom up``), the evolution service in its own process
 and the trivial echo servicer of ``_common.py``, all on loopback.
 
 - A generation with phenotypes and meshes: MutateGeneration then
-  ExpressVariants(include_meshes) — eight new variants plus the origin as nine
+  ExpressVariants(PHENOTYPE_VIEW_FULL) — eight new variants plus the origin as nine
   sampled surfaces (one GEMM) and nine GLBs.  Floor: a bare gRPC unary round
   trip (echo).  Goal ≤ 20 ms.
 - A generation with verdicts: CheckVariants of a new generation — nine dry-run
@@ -81,7 +81,7 @@ def main() -> None:
 
                 def generation() -> None:
                     evo.mutate(sid)  # noqa: B023
-                    evo.express(sid, meshes=True)  # noqa: B023
+                    evo.express(sid, artifacts=True)  # noqa: B023
 
                 for _ in range(3):
                     generation()
@@ -118,7 +118,7 @@ def main() -> None:
 def _values_of_variant(evo, sid: str) -> dict:  # noqa: ANN001
     from loom.codec import from_proto
 
-    phenotype = evo.express(sid, meshes=False).phenotypes[1]
+    phenotype = evo.express(sid, artifacts=False).phenotypes[1]
     return {p.path: from_proto(p.value) for p in phenotype.values}
 
 

@@ -92,15 +92,20 @@ def _verdict_values(verdict) -> dict[str, Any]:  # noqa: ANN001
 def variant_json(v) -> dict[str, Any]:  # noqa: ANN001
     out: dict[str, Any] = {"id": v.variant_id, "number": v.number, "operator": _operator(v.operator),
                            "parents": list(v.parents), "genes": list(v.genes), "resamples": v.resamples,
-                           "committed_revision": v.committed_revision, "verdict": None}
+                           "committed_revision": _optional(v, "committed_revision"), "verdict": None}
     if v.HasField("verdict"):
-        out["verdict"] = {"ok": v.verdict.ok, "error": v.verdict.error, "revision": v.verdict.revision,
+        out["verdict"] = {"ok": v.verdict.ok, "error": v.verdict.error, "revision": _optional(v.verdict, "revision"),
                           "broken": list(v.verdict.broken_constraints), "values": _verdict_values(v.verdict)}
     return out
 
 
+def _optional(msg, field: str) -> Any:  # noqa: ANN001
+    """An optional field's value, None when unset."""
+    return getattr(msg, field) if msg.HasField(field) else None
+
+
 def generation_json(g) -> dict[str, Any]:  # noqa: ANN001
-    return {"generation": g.number, "parent": g.parent, "operator": _operator(g.operator), "rate": g.rate,
+    return {"generation": g.number, "parent": _optional(g, "parent"), "operator": _operator(g.operator), "rate": g.rate,
             "direction_norm": float(sum(x * x for x in g.direction) ** 0.5),
             "members": [variant_json(v) for v in [g.origin, *g.variants]]}
 
@@ -132,8 +137,9 @@ def _show_generation(g, *, title: str = "") -> None:  # noqa: ANN001
             state, cells = "unchecked", ["" for _ in verdict_paths]
         rows.append([v.variant_id + (" (origin)" if v.number == 0 else ""), _operator(v.operator),
                      " ".join(v.parents), f"{dist:.4g}", state, *cells,
-                     f"r{v.committed_revision}" if v.committed_revision else ""])
-    _show.table(title or f"generation {g.number} ({_operator(g.operator)}, rate {g.rate:g}, from {g.parent})",
+                     f"r{v.committed_revision}" if v.HasField("committed_revision") else ""])
+    origin_of = f", from {g.parent}" if g.HasField("parent") else ""
+    _show.table(title or f"generation {g.number} ({_operator(g.operator)}, rate {g.rate:g}{origin_of})",
                 ["variant", "operator", "parents", "|Δ origin|", "verdict", *[p for p in verdict_paths], "committed"],
                 rows)
 
@@ -221,7 +227,7 @@ def cmd_sessions(args) -> int:  # noqa: ANN001
     with _client(args) as client:
         sessions = client.sessions()
     rows = [{"session": s.session_id, "name": s.name, "seed": s.seed, "head": s.head_generation,
-             "generations": s.generation_count, "created_at": s.created_at.ToDatetime().isoformat() + "Z"}
+             "generations": s.generation_count, "created_at": s.create_time.ToDatetime().isoformat() + "Z"}
             for s in sessions]
     if args.json:
         _show.print_json(rows)
@@ -315,25 +321,27 @@ def cmd_lineage(args) -> int:  # noqa: ANN001
 
     with _client(args) as client:
         sid = _session_id(args, client)
-        lineage = client.lineage(sid)
+        head = client.session(sid).session.head_generation
+        generations = list(client.iter_lineage(sid))
+        operations = list(client.iter_operations(sid))
         png = client.lineage_png(sid) if args.output else b""
     if args.output:
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)
         Path(args.output).write_bytes(png)
     if args.json:
-        _show.print_json({"session": sid, "head": lineage.head_generation,
-                          "generations": [generation_json(g) for g in lineage.generations],
+        _show.print_json({"session": sid, "head": head,
+                          "generations": [generation_json(g) for g in generations],
                           "operations": [{"index": o.index, "operation": o.name,
-                                          "settings": json.loads(o.settings_json)} for o in lineage.operations]})
+                                          "settings": json.loads(o.settings_json)} for o in operations]})
         return 0
     rows = []
-    for g in lineage.generations:
+    for g in generations:
         committed = ", ".join(f"{v.variant_id}→r{v.committed_revision}" for v in [g.origin, *g.variants]
-                              if v.committed_revision)
-        rows.append([("▶ " if g.number == lineage.head_generation else "  ") + str(g.number),
-                     g.parent if g.parent >= 0 else "", _operator(g.operator), f"{g.rate:g}",
+                              if v.HasField("committed_revision"))
+        rows.append([("▶ " if g.number == head else "  ") + str(g.number),
+                     g.parent if g.HasField("parent") else "", _operator(g.operator), f"{g.rate:g}",
                      " ".join(g.origin.parents), len(g.variants), committed])
-    _show.table(f"session {sid}: lineage (head {lineage.head_generation})",
+    _show.table(f"session {sid}: lineage (head {head})",
                 ["generation", "parent", "operator", "rate", "origin from", "variants", "committed"], rows)
     if args.output:
         _show.console.print(f"wrote the lineage drawing to {args.output}")
@@ -404,7 +412,7 @@ def _add_operations(sub) -> None:  # noqa: ANN001
     def gen_opts(p: argparse.ArgumentParser, *, count: bool = True) -> None:
         p.add_argument("--rate", type=float, default=None, help="the mutation rate (kept for later generations)")
         if count:
-            p.add_argument("--count", type=int, default=0, help="variants, 1 to 8 (default 8)")
+            p.add_argument("--count", type=int, default=None, help="variants, 1 to 8 (default 8)")
 
     p = add("mutate", cmd_mutate, "a new generation of mutants around the origin")
     gen_opts(p)
@@ -420,7 +428,7 @@ def _add_operations(sub) -> None:  # noqa: ANN001
     p.add_argument("--average", action="store_true", help="weighted averaging: one child")
     p.add_argument("--weights", default="", help="weights of the parents, comma-separated (implies --average)")
     p.add_argument("--by-gene", action="store_true", help="random selection per gene instead of per group")
-    p.add_argument("--count", type=int, default=0, help="children of random selection, 1 to 8 (default 8)")
+    p.add_argument("--count", type=int, default=None, help="children of random selection, 1 to 8 (default 8)")
     p = add("undo", cmd_undo, "back to the head's parent generation, or to generation G")
     p.add_argument("generation", type=int, nargs="?", default=None)
     p = add("check", cmd_check, "the network's verdicts on a generation, by dry runs")
@@ -464,7 +472,7 @@ def register(sub) -> None:  # noqa: ANN001
     s.add_argument("genes", help="the gene spec, e.g. examples/door/genes.yaml")
     s.add_argument("--seed", type=int, default=None, help="default: a random one (printed)")
     s.add_argument("--rate", type=float, default=None, help="the mutation rate of generation 0 (default 1)")
-    s.add_argument("--count", type=int, default=0, help="variants a generation, 1 to 8 (default 8)")
+    s.add_argument("--count", type=int, default=None, help="variants a generation, 1 to 8 (default 8)")
     s.add_argument("--check", action="store_true", help="check every new generation by dry runs as it is made")
     s.add_argument("--author", default="cli")
     s.add_argument("--json", action="store_true", help="machine-readable output")

@@ -202,7 +202,8 @@ def lineage_png(session: Session, path: str | os.PathLike[str] | None = None) ->
         if g.parent >= 0:
             px, py = pos[g.parent]
             ax.plot([px + 0.35, x - 0.35], [-py, -y], color="#999", lw=1, zorder=1)
-        committed = [f"{v.id}→r{v.committed_revision}" for v in g.members if v.committed_revision]
+        committed = [f"{v.id}→r{v.committed_revision}" for v in g.members
+                     if v.committed_revision is not None]
         text = _generation_text(g) + ("\ncommitted " + ", ".join(committed) if committed else "")
         ax.text(x, -y, text, ha="center", va="center", fontsize=7, zorder=2,
                 bbox={"boxstyle": "round,pad=0.4", "fc": "#fff7e0" if g.number == session.head else "white",

@@ -35,6 +35,10 @@ DEFAULT_MOMENTUM = 0.5
 #: The operators a variant can come from.
 OPERATORS = ("start", "mutate", "steer", "select", "mate-random", "mate-average")
 
+#: The version of a generation's document (to_dict): 2 writes None, not 0, for a variant never committed and
+#: for a failed dry run's revision.
+FORMAT = 2
+
 #: Checks a batch of gene vectors against the network: one Verdict each.
 Checker = Callable[[Sequence[np.ndarray]], list["Verdict"]]
 
@@ -43,7 +47,8 @@ Checker = Callable[[Sequence[np.ndarray]], list["Verdict"]]
 class Verdict:
     """What the network says of a variant: the verdict values of its dry run and the constraints it breaks."""
 
-    revision: int
+    #: The head the dry run was computed against; None when it failed before reaching it.
+    revision: int | None
     values: dict[str, Any] = field(default_factory=dict)
     units: dict[str, str] = field(default_factory=dict)
     #: The dry run failed: its one-line message (a folded lattice, a model that cannot compute).
@@ -60,11 +65,14 @@ class Verdict:
                 "broken": list(self.broken)}
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> Verdict:
-        return cls(int(d["revision"]), dict(d["values"]), dict(d["units"]), str(d["error"]), tuple(d["broken"]))
+    def from_dict(cls, d: Mapping[str, Any], *, legacy: bool = False) -> Verdict:
+        revision = None if d["revision"] is None else int(d["revision"])
+        if legacy and d["error"] and revision == 0:
+            revision = None  # documents before FORMAT 2 wrote 0 for a dry run that never reached the head
+        return cls(revision, dict(d["values"]), dict(d["units"]), str(d["error"]), tuple(d["broken"]))
 
 
-def judge(spec: GeneSpec, revision: int, values: Mapping[str, Any], units: Mapping[str, str],
+def judge(spec: GeneSpec, revision: int | None, values: Mapping[str, Any], units: Mapping[str, str],
           error: str = "") -> Verdict:
     """The Verdict of one dry run: its verdict values and the spec's constraints it breaks."""
     wanted = list(dict.fromkeys([*spec.verdicts, *(c.path for c in spec.constraints)]))
@@ -89,8 +97,8 @@ class Variant:
     verdict: Verdict | None = None
     #: How many times it was redrawn because it broke a constraint.
     resamples: int = 0
-    #: The revision its commit made; 0 if never committed.
-    committed_revision: int = 0
+    #: The revision its last commit made (the head then, if nothing changed); None if never committed.
+    committed_revision: int | None = None
 
     @property
     def id(self) -> str:
@@ -103,11 +111,16 @@ class Variant:
                 "committed_revision": self.committed_revision}
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> Variant:
+    def from_dict(cls, d: Mapping[str, Any], *, legacy: bool = False) -> Variant:
+        committed = d.get("committed_revision")
+        if committed is not None:
+            committed = int(committed)
+            if legacy and committed == 0:
+                committed = None  # documents before FORMAT 2 wrote 0 for never committed
         return cls(int(d["generation"]), int(d["number"]), np.array(d["genes"], dtype=float), str(d["operator"]),
                    tuple(d["parents"]), dict(d["settings"]),
-                   Verdict.from_dict(d["verdict"]) if d.get("verdict") else None, int(d["resamples"]),
-                   int(d["committed_revision"]))
+                   Verdict.from_dict(d["verdict"], legacy=legacy) if d.get("verdict") else None, int(d["resamples"]),
+                   committed)
 
 
 @dataclass
@@ -134,12 +147,15 @@ class Generation:
     def to_dict(self) -> dict[str, Any]:
         return {"number": self.number, "parent": self.parent, "operator": self.operator, "settings": self.settings,
                 "origin": self.origin.to_dict(), "variants": [v.to_dict() for v in self.variants],
-                "direction": self.direction.tolist(), "rate": self.rate, "created_at": self.created_at}
+                "direction": self.direction.tolist(), "rate": self.rate, "created_at": self.created_at,
+                "format": FORMAT}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Generation:
+        legacy = int(d.get("format", 1)) < 2
         return cls(int(d["number"]), int(d["parent"]), str(d["operator"]), dict(d["settings"]),
-                   Variant.from_dict(d["origin"]), [Variant.from_dict(v) for v in d["variants"]],
+                   Variant.from_dict(d["origin"], legacy=legacy),
+                   [Variant.from_dict(v, legacy=legacy) for v in d["variants"]],
                    np.array(d["direction"], dtype=float), float(d["rate"]), float(d["created_at"]))
 
 
@@ -217,7 +233,7 @@ class Session:
 
     # -- operations ----------------------------------------------------------------
     def _count(self, count: int | None) -> int:
-        n = DEFAULT_COUNT if count is None or count == 0 else int(count)
+        n = DEFAULT_COUNT if count is None else int(count)
         if not 1 <= n <= MAX_COUNT:
             raise ValidationError([f"session {self.id}: variant count {n} is not between 1 and {MAX_COUNT}"])
         return n

@@ -29,12 +29,18 @@ from ._phenotype import FORM_INPUTS, GLB_MEDIA_TYPE, FormPhenotype, contact_shee
 from ._session import DEFAULT_RATE, Checker, Generation, Session, Variant, Verdict, judge
 from ._spec import GeneSpec
 
+#: The media types of the artifacts a phenotype carries when asked: the form's sampled surface as GLB.
+ARTIFACT_MEDIA_TYPES = (GLB_MEDIA_TYPE,)
+
 
 @dataclass(frozen=True)
 class DryRun:
-    """The outcome of one dry run: the values asked for (changed or not) or the failure's message."""
+    """The outcome of one dry run: the values asked for (changed or not) or the failure's message.
 
-    revision: int
+    ``revision`` is the head the dry run was computed against; None when it failed before reaching it.
+    """
+
+    revision: int | None
     values: dict[str, Any]
     units: dict[str, str]
     error: str = ""
@@ -79,20 +85,21 @@ class SessionStore(Protocol):
     def load(self, session_id: str) -> Session:
         """The whole session; NotFoundError if there is none by that id."""
 
-    def sessions(self) -> list[dict[str, Any]]:
-        """Summaries of every session, oldest first: id, seed, name, created_at, head, generations."""
+    def sessions(self, *, offset: int = 0, limit: int | None = None) -> list[dict[str, Any]]:
+        """Summaries of the sessions, oldest first, from ``offset``, at most ``limit`` (None: all):
+        id, seed, name, created_at, head, generations."""
 
-    def operations(self, session_id: str) -> list[dict[str, Any]]:
-        """The session's log, oldest first: index, operation, settings, at."""
+    def operations(self, session_id: str, *, offset: int = 0, limit: int | None = None) -> list[dict[str, Any]]:
+        """The session's log, oldest first, from ``offset``, at most ``limit``: index, operation, settings, at."""
 
 
 @dataclass(frozen=True)
 class Phenotype:
-    """A variant's expression: its parameter values and, if asked for, its mesh (GLB)."""
+    """A variant's expression: its parameter values and the artifacts asked for (e.g. its mesh as GLB)."""
 
     variant: Variant
     values: dict[str, Any]
-    mesh: Blob | None
+    artifacts: tuple[Blob, ...] = ()
 
 
 class Workbench:
@@ -123,8 +130,9 @@ class Workbench:
                 s = self._sessions.setdefault(session_id, s)
         return s
 
-    def sessions(self) -> list[dict[str, Any]]:
-        return self.store.sessions()
+    def sessions(self, *, offset: int = 0, limit: int | None = None) -> list[dict[str, Any]]:
+        """Summaries of the sessions, oldest first (see :meth:`SessionStore.sessions`)."""
+        return self.store.sessions(offset=offset, limit=limit)
 
     def interfaces(self) -> dict[str, Interface]:
         """The project's interfaces by model (read once, again at every start)."""
@@ -235,17 +243,32 @@ class Workbench:
                 p = self._phenotypes.setdefault(key, p)
         return p
 
-    def express(self, session_id: str, generation: int | None = None, *, meshes: bool = True) -> list[Phenotype]:
-        """Every member of a generation (origin first) with its values and, with ``meshes``, its GLB."""
+    def artifact_media_types(self, session_id: str) -> tuple[str, ...]:
+        """The media types of the artifacts the session's phenotype model makes; none without one."""
+        return ARTIFACT_MEDIA_TYPES if self.session(session_id).spec.phenotype else ()
+
+    def express(self, session_id: str, generation: int | None = None, *,
+                media_types: Sequence[str] = ()) -> tuple[Generation, list[Phenotype]]:
+        """A generation and its members' phenotypes (origin first): values, and artifacts of ``media_types``.
+
+        ValidationError for a media type the phenotype model does not make (see :meth:`artifact_media_types`).
+        """
         s = self.session(session_id)
         gen = s.generation(generation)
         members = gen.members
-        glbs: list[bytes | None] = [None] * len(members)
-        if meshes:
+        wanted = list(dict.fromkeys(media_types))
+        makes = self.artifact_media_types(session_id)
+        unknown = [m for m in wanted if m not in makes]
+        if unknown:
+            what = (f"the phenotype model {s.spec.phenotype} makes {', '.join(makes)}" if makes
+                    else "the gene spec names no phenotype model, so no artifacts")
+            raise ValidationError([f"session {s.id}: no artifact of media type {m} ({what})" for m in unknown])
+        artifacts: list[tuple[Blob, ...]] = [() for _ in members]
+        if GLB_MEDIA_TYPE in wanted:
             p = self.phenotype(s)
-            glbs = list(p.meshes(s, p.samples(s, members), [v.id for v in members]))
-        return [Phenotype(v, s.values(v.genes), Blob(GLB_MEDIA_TYPE, g) if g is not None else None)
-                for v, g in zip(members, glbs)]
+            glbs = p.meshes(s, p.samples(s, members), [v.id for v in members])
+            artifacts = [(Blob(GLB_MEDIA_TYPE, g),) for g in glbs]
+        return gen, [Phenotype(v, s.values(v.genes), a) for v, a in zip(members, artifacts)]
 
     def samples(self, session_id: str, generation: int | None = None) -> np.ndarray:
         """The sampled surfaces (B, R, R, 3) of a generation's members, origin first."""
@@ -283,6 +306,7 @@ class Workbench:
                               {"variant": v.id, "revision": revision})
             return revision, v
 
-    def operations(self, session_id: str) -> list[dict[str, Any]]:
+    def operations(self, session_id: str, *, offset: int = 0, limit: int | None = None) -> list[dict[str, Any]]:
+        """The session's log, oldest first (see :meth:`SessionStore.operations`); NotFoundError if unknown."""
         self.session(session_id)
-        return self.store.operations(session_id)
+        return self.store.operations(session_id, offset=offset, limit=limit)

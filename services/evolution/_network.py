@@ -66,7 +66,7 @@ class SolverNetwork:
         try:
             result = self.client.propagate(changes, dry_run=True, author=AUTHOR, outputs=outputs)
         except LoomError as exc:
-            return DryRun(0, {}, units, exc.message)
+            return DryRun(None, {}, units, exc.message)
         changed = {c.path: c.new for c in result.changes}
         missing = tuple(p for p in paths if p not in changed)
         values = dict(self._at(result.revision, missing)) if missing else {}

@@ -1,23 +1,28 @@
 """``loom.evolution.v1.EvolutionService`` over a :class:`loom.models.evolution.Workbench`.
 
 Each RPC is request in, one workbench call, response out; the conversions
-between the session model and the messages are the functions below.  Loom's
-exceptions become gRPC statuses in :func:`loom._status.abort`.
+between the session model and the messages are the functions below, and the
+List RPCs page with :mod:`._paging`.  Every method is wrapped by
+:func:`loom.services._rpc.rpc`, so Loom's exceptions become gRPC statuses.
 """
 
 from __future__ import annotations
 
-import functools
+import hashlib
 import json
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import grpc
 from google.protobuf.timestamp_pb2 import Timestamp
 
-from loom._exceptions import LoomError, ValidationError
-from loom._status import abort
+from loom import Blob
+from loom._exceptions import ValidationError
+from loom.codec import to_proto
+from loom.evolution.v1 import evolution_pb2 as epb
+from loom.evolution.v1 import evolution_pb2_grpc
 from loom.models.evolution import (
+    MAX_COUNT,
     Generation,
     GeneSpec,
     Phenotype,
@@ -28,12 +33,11 @@ from loom.models.evolution import (
     load_spec,
     spec_from_dict,
 )
-from loom.evolution.v1 import evolution_pb2 as epb
-from loom.evolution.v1 import evolution_pb2_grpc
 from loom.v1 import parameter_pb2
-from loom.codec import to_proto
 
+from .._rpc import rpc
 from .._server import create_server
+from . import _paging as paging
 
 OPERATORS = {"start": epb.OPERATOR_START, "mutate": epb.OPERATOR_MUTATE, "steer": epb.OPERATOR_STEER,
              "select": epb.OPERATOR_SELECT, "mate-random": epb.OPERATOR_MATE_RANDOM,
@@ -55,7 +59,7 @@ def spec_to_pb(spec: GeneSpec) -> epb.GeneSpec:
     return epb.GeneSpec(
         name=spec.name, phenotype=spec.phenotype,
         genes=[epb.Gene(path=g.path, name=g.name, scale=g.scale, minimum=g.minimum, maximum=g.maximum, group=g.group,
-                        sign=g.sign) for g in spec.genes],
+                        sign=g.sign) for g in spec.genes],  # every gene explicit, its sign too
         groups=[epb.GeneGroup(name=k, mirrored=v) for k, v in spec.groups.items()],
         verdicts=list(spec.verdicts), constraints=[c.text for c in spec.constraints],
         on_violation=POLICIES[spec.on_violation], max_resamples=spec.max_resamples)
@@ -67,9 +71,9 @@ def spec_from_pb(msg: epb.GeneSpec, *, who: str = "gene spec") -> GeneSpec:
         "name": msg.name, "phenotype": msg.phenotype,
         "groups": {g.name: {"mirrored": g.mirrored} for g in msg.groups},
         "genes": [{"path": g.path, "name": g.name, "scale": g.scale, "bounds": [g.minimum, g.maximum],
-                   "group": g.group, "sign": g.sign or 1.0} for g in msg.genes],
+                   "group": g.group, "sign": g.sign if g.HasField("sign") else 1.0} for g in msg.genes],
         "verdicts": list(msg.verdicts), "constraints": list(msg.constraints), "on_violation": policy,
-        "max_resamples": msg.max_resamples}, who=who)
+        **({"max_resamples": msg.max_resamples} if msg.HasField("max_resamples") else {})}, who=who)
 
 
 def settings_to_pb(s: Mapping[str, Any]) -> epb.OperationSettings:
@@ -77,53 +81,64 @@ def settings_to_pb(s: Mapping[str, Any]) -> epb.OperationSettings:
              for r in s.get("ranks", [])]
     mode = {"random": epb.MATING_MODE_RANDOM_SELECTION, "average": epb.MATING_MODE_WEIGHTED_AVERAGE}.get(
         s.get("mode", ""), epb.MATING_MODE_UNSPECIFIED)
-    return epb.OperationSettings(rate=float(s.get("rate", 0.0)), variant_count=int(s.get("count", 0)),
-                                 momentum=float(s.get("momentum", 0.0)), ranks=ranks, mating_mode=mode,
-                                 weights=[float(w) for w in s.get("weights", [])], by_gene=bool(s.get("by_gene")),
-                                 parents=list(s.get("parents", [])), variant=str(s.get("variant", "")))
+    msg = epb.OperationSettings(ranks=ranks, mating_mode=mode, weights=[float(w) for w in s.get("weights", [])],
+                                by_gene=bool(s.get("by_gene")), parents=list(s.get("parents", [])),
+                                variant=str(s.get("variant", "")))
+    if s.get("rate") is not None:
+        msg.rate = float(s["rate"])
+    if s.get("count") is not None:
+        msg.variant_count = int(s["count"])
+    if s.get("momentum") is not None:
+        msg.momentum = float(s["momentum"])
+    return msg
 
 
 def verdict_to_pb(v: Verdict) -> epb.Verdict:
-    return epb.Verdict(revision=v.revision, error=v.error, broken_constraints=list(v.broken), ok=v.ok,
-                       values=[parameter_pb2.ParameterValue(path=p, value=to_proto(x), unit=v.units.get(p, ""))
-                               for p, x in v.values.items()])
+    msg = epb.Verdict(error=v.error, broken_constraints=list(v.broken), ok=v.ok,
+                      values=[parameter_pb2.ParameterValue(path=p, value=to_proto(x), unit=v.units.get(p, ""))
+                              for p, x in v.values.items()])
+    if v.revision is not None:
+        msg.revision = v.revision
+    return msg
 
 
 def variant_to_pb(v: Variant) -> epb.Variant:
     msg = epb.Variant(variant_id=v.id, generation=v.generation, number=v.number, genes=v.genes.tolist(),
                       operator=OPERATORS[v.operator], parents=list(v.parents), settings=settings_to_pb(v.settings),
-                      resamples=v.resamples, committed_revision=v.committed_revision)
+                      resamples=v.resamples)
+    if v.committed_revision is not None:
+        msg.committed_revision = v.committed_revision
     if v.verdict is not None:
         msg.verdict.CopyFrom(verdict_to_pb(v.verdict))
     return msg
 
 
 def generation_to_pb(g: Generation) -> epb.Generation:
-    return epb.Generation(number=g.number, parent=g.parent, operator=OPERATORS[g.operator],
-                          settings=settings_to_pb(g.settings), origin=variant_to_pb(g.origin),
-                          variants=[variant_to_pb(v) for v in g.variants], direction=g.direction.tolist(),
-                          rate=g.rate, created_at=timestamp(g.created_at))
+    msg = epb.Generation(number=g.number, operator=OPERATORS[g.operator], settings=settings_to_pb(g.settings),
+                         origin=variant_to_pb(g.origin), variants=[variant_to_pb(v) for v in g.variants],
+                         direction=g.direction.tolist(), rate=g.rate, create_time=timestamp(g.created_at))
+    if g.parent >= 0:  # the session model's -1: generation 0 has no parent
+        msg.parent = g.parent
+    return msg
 
 
 def session_to_pb(s: Session) -> epb.Session:
     return epb.Session(session_id=s.id, seed=s.seed, spec=spec_to_pb(s.spec), base_revision=s.base_revision,
                        author=s.author, check_verdicts=s.check, momentum=s.momentum,
-                       created_at=timestamp(s.created_at), head_generation=s.head,
+                       create_time=timestamp(s.created_at), head_generation=s.head,
                        generation_count=len(s.generations))
 
 
+def blob_to_pb(b: Blob) -> parameter_pb2.Blob:
+    return parameter_pb2.Blob(media_type=b.media_type, data=b.data, sha256=b.sha256, size_bytes=b.size_bytes)
+
+
 def phenotype_to_pb(p: Phenotype, units: Mapping[str, str]) -> epb.Phenotype:
-    msg = epb.Phenotype(variant_id=p.variant.id, values=[
+    return epb.Phenotype(variant_id=p.variant.id, artifacts=[blob_to_pb(a) for a in p.artifacts], values=[
         parameter_pb2.ParameterValue(path=k, value=to_proto(v), unit=units.get(k, "")) for k, v in p.values.items()])
-    if p.mesh is not None:
-        msg.mesh_glb.CopyFrom(parameter_pb2.Blob(media_type=p.mesh.media_type, data=p.mesh.data,
-                                                 sha256=p.mesh.sha256, size_bytes=p.mesh.size_bytes))
-    return msg
 
 
 def png_blob(data: bytes) -> parameter_pb2.Blob:
-    import hashlib
-
     return parameter_pb2.Blob(media_type=PNG, data=data, sha256=hashlib.sha256(data).hexdigest(),
                               size_bytes=len(data))
 
@@ -132,21 +147,29 @@ def _opt(msg: Any, field: str) -> Any:
     return getattr(msg, field) if msg.HasField(field) else None
 
 
-def _rpc(empty: Callable[[], Any]) -> Callable:
-    """End the RPC with the status of any LoomError its body raises."""
+def variant_count(request: Any) -> int | None:
+    """The request's variant_count: None when unset (the default, 8); ValidationError outside 1..8."""
+    if not request.HasField("variant_count"):
+        return None
+    n = request.variant_count
+    if n < 1:
+        raise ValidationError([f"variant_count: {n} is below the minimum 1"])
+    if n > MAX_COUNT:
+        raise ValidationError([f"variant_count: {n} is above the maximum {MAX_COUNT}"])
+    return n
 
-    def wrap(method: Callable) -> Callable:
-        @functools.wraps(method)
-        def run(self, request, context):  # noqa: ANN001, ANN202
-            try:
-                return method(self, request, context)
-            except LoomError as exc:
-                abort(context, exc)
-                return empty()
 
-        return run
-
-    return wrap
+def media_types(request: epb.ExpressVariantsRequest, makes: Sequence[str]) -> list[str]:
+    """The media types of the artifacts an ExpressVariantsRequest asks for (none in the basic view)."""
+    view, wanted = request.view, list(request.media_types)
+    if view == epb.PHENOTYPE_VIEW_FULL:
+        return wanted or list(makes)
+    if view not in (epb.PHENOTYPE_VIEW_UNSPECIFIED, epb.PHENOTYPE_VIEW_BASIC):
+        raise ValidationError([f"view: {view} is not a PhenotypeView"])
+    if wanted:
+        raise ValidationError([f"media_types: {', '.join(wanted)} asked for in the basic view; artifacts come "
+                               f"only with view PHENOTYPE_VIEW_FULL"])
+    return []
 
 
 # -- the servicer ---------------------------------------------------------------------------------------------------
@@ -156,7 +179,7 @@ class EvolutionServicer(evolution_pb2_grpc.EvolutionServiceServicer):
     def __init__(self, workbench: Workbench) -> None:
         self.workbench = workbench
 
-    @_rpc(epb.StartSessionResponse)
+    @rpc
     def StartSession(self, request, context):  # noqa: N802, ANN001
         kind = request.WhichOneof("spec_source")
         who = request.spec_name or "gene spec"
@@ -166,65 +189,69 @@ class EvolutionServicer(evolution_pb2_grpc.EvolutionServiceServicer):
             spec = load_spec(who, text=request.spec_yaml)
         else:
             raise ValidationError(["StartSession: give a gene spec (spec or spec_yaml)"])
+        count = variant_count(request)
         s = self.workbench.start(spec, seed=_opt(request, "seed"), rate=request.rate if request.HasField("rate")
-                                 else 1.0, count=request.variant_count or None, check=request.check_verdicts,
+                                 else 1.0, count=count, check=request.check_verdicts,
                                  author=request.author or context.peer(), momentum=_opt(request, "momentum"))
         return epb.StartSessionResponse(session=session_to_pb(s), generation=generation_to_pb(s.current))
 
-    @_rpc(epb.GetSessionResponse)
+    @rpc
     def GetSession(self, request, context):  # noqa: N802, ANN001
         s = self.workbench.session(request.session_id)
         return epb.GetSessionResponse(session=session_to_pb(s), generation=generation_to_pb(s.current))
 
-    @_rpc(epb.ListSessionsResponse)
+    @rpc
     def ListSessions(self, request, context):  # noqa: N802, ANN001
+        page = paging.page(request.page_size, request.page_token, paging.SESSIONS, paging.fingerprint("ListSessions"))
+        rows = self.workbench.sessions(offset=page.offset, limit=page.size + 1)
         return epb.ListSessionsResponse(sessions=[
-            epb.SessionSummary(session_id=s["id"], name=s["name"], seed=s["seed"], created_at=timestamp(s["created_at"]),
-                               head_generation=s["head"], generation_count=s["generations"])
-            for s in self.workbench.sessions()])
+            epb.SessionSummary(session_id=s["id"], name=s["name"], seed=s["seed"],
+                               create_time=timestamp(s["created_at"]), head_generation=s["head"],
+                               generation_count=s["generations"])
+            for s in rows[:page.size]], next_page_token=page.next_token(len(rows) > page.size))
 
-    @_rpc(epb.MutateGenerationResponse)
+    @rpc
     def MutateGeneration(self, request, context):  # noqa: N802, ANN001
-        g = self.workbench.mutate(request.session_id, rate=_opt(request, "rate"), count=request.variant_count or None)
+        g = self.workbench.mutate(request.session_id, rate=_opt(request, "rate"), count=variant_count(request))
         return epb.MutateGenerationResponse(generation=generation_to_pb(g))
 
-    @_rpc(epb.SteerGenerationResponse)
+    @rpc
     def SteerGeneration(self, request, context):  # noqa: N802, ANN001
         g = self.workbench.steer(request.session_id, [(r.number, r.weight) for r in request.ranks],
                                  momentum=_opt(request, "momentum"), rate=_opt(request, "rate"),
-                                 count=request.variant_count or None)
+                                 count=variant_count(request))
         return epb.SteerGenerationResponse(generation=generation_to_pb(g))
 
-    @_rpc(epb.SelectVariantResponse)
+    @rpc
     def SelectVariant(self, request, context):  # noqa: N802, ANN001
         g = self.workbench.select(request.session_id, request.variant, rate=_opt(request, "rate"),
-                                  count=request.variant_count or None)
+                                  count=variant_count(request))
         return epb.SelectVariantResponse(generation=generation_to_pb(g))
 
-    @_rpc(epb.MateVariantsResponse)
+    @rpc
     def MateVariants(self, request, context):  # noqa: N802, ANN001
         g = self.workbench.mate(request.session_id, list(request.parents), mode=MODES[request.mode],
                                 weights=list(request.weights), by_gene=request.by_gene,
-                                count=request.variant_count or None)
+                                count=variant_count(request))
         return epb.MateVariantsResponse(generation=generation_to_pb(g))
 
-    @_rpc(epb.UndoGenerationResponse)
+    @rpc
     def UndoGeneration(self, request, context):  # noqa: N802, ANN001
         g = self.workbench.undo(request.session_id, _opt(request, "generation"))
         return epb.UndoGenerationResponse(generation=generation_to_pb(g))
 
-    @_rpc(epb.GetGenerationResponse)
+    @rpc
     def GetGeneration(self, request, context):  # noqa: N802, ANN001
         g = self.workbench.session(request.session_id).generation(_opt(request, "generation"))
         return epb.GetGenerationResponse(generation=generation_to_pb(g))
 
-    @_rpc(epb.ExpressVariantsResponse)
+    @rpc
     def ExpressVariants(self, request, context):  # noqa: N802, ANN001
-        number = _opt(request, "generation")
-        phenotypes = self.workbench.express(request.session_id, number, meshes=request.include_meshes)
+        wanted = media_types(request, self.workbench.artifact_media_types(request.session_id))
+        gen, phenotypes = self.workbench.express(request.session_id, _opt(request, "generation"), media_types=wanted)
         units = self._units(phenotypes)
-        gen = phenotypes[0].variant.generation if phenotypes else -1
-        return epb.ExpressVariantsResponse(generation=gen, phenotypes=[phenotype_to_pb(p, units) for p in phenotypes])
+        return epb.ExpressVariantsResponse(generation=gen.number,
+                                           phenotypes=[phenotype_to_pb(p, units) for p in phenotypes])
 
     def _units(self, phenotypes: Sequence[Phenotype]) -> dict[str, str]:
         interfaces = self.workbench.interfaces()
@@ -234,32 +261,43 @@ class EvolutionServicer(evolution_pb2_grpc.EvolutionServiceServicer):
             out[path] = interfaces[model][param].unit
         return out
 
-    @_rpc(epb.CheckVariantsResponse)
+    @rpc
     def CheckVariants(self, request, context):  # noqa: N802, ANN001
         g = self.workbench.check(request.session_id, _opt(request, "generation"), again=request.again)
         return epb.CheckVariantsResponse(generation=generation_to_pb(g))
 
-    @_rpc(epb.CommitVariantResponse)
+    @rpc
     def CommitVariant(self, request, context):  # noqa: N802, ANN001
         revision, v = self.workbench.commit(request.session_id, request.variant, author=request.author,
                                             message=request.message)
         return epb.CommitVariantResponse(revision=revision, variant=variant_to_pb(v))
 
-    @_rpc(epb.ListLineageResponse)
+    @rpc
     def ListLineage(self, request, context):  # noqa: N802, ANN001
+        page = paging.page(request.page_size, request.page_token, paging.GENERATIONS,
+                           paging.fingerprint("ListLineage", request.session_id))
         s = self.workbench.session(request.session_id)
-        ops = [epb.Operation(index=o["index"], name=o["operation"], settings_json=json.dumps(o["settings"]),
-                             at=timestamp(o["at"])) for o in self.workbench.operations(s.id)]
-        return epb.ListLineageResponse(generations=[generation_to_pb(g) for g in s.generations],
-                                       head_generation=s.head, operations=ops)
+        head, generations = s.head, s.generations[page.offset:page.offset + page.size + 1]
+        return epb.ListLineageResponse(generations=[generation_to_pb(g) for g in generations[:page.size]],
+                                       head_generation=head,
+                                       next_page_token=page.next_token(len(generations) > page.size))
 
-    @_rpc(epb.RenderContactSheetResponse)
+    @rpc
+    def ListOperations(self, request, context):  # noqa: N802, ANN001
+        page = paging.page(request.page_size, request.page_token, paging.OPERATIONS,
+                           paging.fingerprint("ListOperations", request.session_id))
+        rows = self.workbench.operations(request.session_id, offset=page.offset, limit=page.size + 1)
+        ops = [epb.Operation(index=o["index"], name=o["operation"], settings_json=json.dumps(o["settings"]),
+                             create_time=timestamp(o["at"])) for o in rows[:page.size]]
+        return epb.ListOperationsResponse(operations=ops, next_page_token=page.next_token(len(rows) > page.size))
+
+    @rpc
     def RenderContactSheet(self, request, context):  # noqa: N802, ANN001
         data = self.workbench.contact_sheet(request.session_id, _opt(request, "generation"),
                                             check=request.check_verdicts)
         return epb.RenderContactSheetResponse(image=png_blob(data))
 
-    @_rpc(epb.RenderLineageResponse)
+    @rpc
     def RenderLineage(self, request, context):  # noqa: N802, ANN001
         return epb.RenderLineageResponse(image=png_blob(self.workbench.lineage_png(request.session_id)))
 

@@ -108,12 +108,13 @@ class SqliteSessionStore:
                 "SELECT document FROM generations WHERE session_id = ? ORDER BY number", (session_id,))]
         return Session.from_header(json.loads(row[0]), docs, int(row[1]))
 
-    def sessions(self) -> list[dict[str, Any]]:
+    def sessions(self, *, offset: int = 0, limit: int | None = None) -> list[dict[str, Any]]:
         with self._lock:
             rows = self._db.execute(
                 "SELECT s.id, s.header, s.head, s.created_at, "
                 "(SELECT COUNT(*) FROM generations g WHERE g.session_id = s.id) "
-                "FROM sessions s ORDER BY s.created_at, s.rowid").fetchall()
+                "FROM sessions s ORDER BY s.rowid LIMIT ? OFFSET ?",  # in the order they were saved: append-only
+                (-1 if limit is None else int(limit), int(offset))).fetchall()
         out = []
         for sid, header, head, created, count in rows:
             h = json.loads(header)
@@ -121,8 +122,9 @@ class SqliteSessionStore:
                         "head": int(head), "generations": int(count)})
         return out
 
-    def operations(self, session_id: str) -> list[dict[str, Any]]:
+    def operations(self, session_id: str, *, offset: int = 0, limit: int | None = None) -> list[dict[str, Any]]:
         with self._lock:
             rows = self._db.execute("SELECT idx, name, settings, at FROM operations WHERE session_id = ? "
-                                    "ORDER BY idx", (session_id,)).fetchall()
+                                    "ORDER BY idx LIMIT ? OFFSET ?",
+                                    (session_id, -1 if limit is None else int(limit), int(offset))).fetchall()
         return [{"index": int(i), "operation": n, "settings": json.loads(s), "at": float(a)} for i, n, s, a in rows]

@@ -1,13 +1,15 @@
 """EvolutionClient: the evolution service without touching gRPC, for the CLI, tests and benchmarks.
 
-Each method is one RPC and returns its response message (``loom.evolution.v1.evolution_pb2``);
-a failed call raises the :class:`loom.LoomError` it stands for.  Variants are
-named "N" (of the head generation) or "G.N".
+Each method is one RPC and returns its response message (``loom.evolution.v1.evolution_pb2``),
+except the ``iter_*`` conveniences, which page through a List RPC to its end, and
+:meth:`EvolutionClient.sessions`, their list; a failed call raises the
+:class:`loom.LoomError` it stands for.  Variants are named "N" (of the head
+generation) or "G.N".  A ``count`` of None asks for the default (8 variants).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import grpc
 
@@ -17,6 +19,8 @@ from loom.evolution.v1 import evolution_pb2 as epb
 from loom.evolution.v1 import evolution_pb2_grpc
 
 MODES = {"random": epb.MATING_MODE_RANDOM_SELECTION, "average": epb.MATING_MODE_WEIGHTED_AVERAGE}
+#: The media type of the form's mesh artifact.
+GLB = "model/gltf-binary"
 
 
 class EvolutionClient:
@@ -53,8 +57,17 @@ class EvolutionClient:
             raise LoomError(f"evolution service at {self.address} did not come up within {timeout:g} s") from exc
 
     # -- sessions ------------------------------------------------------------------
+    def _pages(self, name: str, request, items: Callable) -> Iterator:  # noqa: ANN001
+        """Every item of a List RPC, page after page: ``items(response)`` are a page's."""
+        while True:
+            response = self._call(name, request)
+            yield from items(response)
+            if not response.next_page_token:
+                return
+            request.page_token = response.next_page_token
+
     def start(self, spec_yaml: str, *, spec_name: str = "", seed: int | None = None, rate: float | None = None,
-              count: int = 0, check: bool = False, author: str = "",
+              count: int | None = None, check: bool = False, author: str = "",
               momentum: float | None = None) -> epb.StartSessionResponse:
         request = epb.StartSessionRequest(spec_yaml=spec_yaml, spec_name=spec_name, variant_count=count,
                                           check_verdicts=check, author=author)
@@ -69,18 +82,27 @@ class EvolutionClient:
     def session(self, session_id: str) -> epb.GetSessionResponse:
         return self._call("GetSession", epb.GetSessionRequest(session_id=session_id))
 
+    def list_sessions(self, *, page_size: int = 0, page_token: str = "") -> epb.ListSessionsResponse:
+        """One page of sessions, oldest first (page_size 0: the service's default, 100)."""
+        return self._call("ListSessions", epb.ListSessionsRequest(page_size=page_size, page_token=page_token))
+
+    def iter_sessions(self, *, page_size: int = 0) -> Iterator[epb.SessionSummary]:
+        """Every session, oldest first, fetched a page at a time."""
+        return self._pages("ListSessions", epb.ListSessionsRequest(page_size=page_size), lambda r: r.sessions)
+
     def sessions(self) -> list[epb.SessionSummary]:
-        return list(self._call("ListSessions", epb.ListSessionsRequest()).sessions)
+        """Every session, oldest first (every page)."""
+        return list(self.iter_sessions())
 
     # -- operations ----------------------------------------------------------------
-    def mutate(self, session_id: str, *, rate: float | None = None, count: int = 0) -> epb.Generation:
+    def mutate(self, session_id: str, *, rate: float | None = None, count: int | None = None) -> epb.Generation:
         request = epb.MutateGenerationRequest(session_id=session_id, variant_count=count)
         if rate is not None:
             request.rate = rate
         return self._call("MutateGeneration", request).generation
 
     def steer(self, session_id: str, ranks: Sequence[tuple[int, float]], *, momentum: float | None = None,
-              rate: float | None = None, count: int = 0) -> epb.Generation:
+              rate: float | None = None, count: int | None = None) -> epb.Generation:
         request = epb.SteerGenerationRequest(session_id=session_id, variant_count=count,
                                              ranks=[epb.Rank(number=n, weight=w) for n, w in ranks])
         if momentum is not None:
@@ -89,14 +111,15 @@ class EvolutionClient:
             request.rate = rate
         return self._call("SteerGeneration", request).generation
 
-    def select(self, session_id: str, variant: str, *, rate: float | None = None, count: int = 0) -> epb.Generation:
+    def select(self, session_id: str, variant: str, *, rate: float | None = None,
+               count: int | None = None) -> epb.Generation:
         request = epb.SelectVariantRequest(session_id=session_id, variant=str(variant), variant_count=count)
         if rate is not None:
             request.rate = rate
         return self._call("SelectVariant", request).generation
 
     def mate(self, session_id: str, parents: Sequence[str], *, mode: str = "random", weights: Sequence[float] = (),
-             by_gene: bool = False, count: int = 0) -> epb.Generation:
+             by_gene: bool = False, count: int | None = None) -> epb.Generation:
         return self._call("MateVariants", epb.MateVariantsRequest(
             session_id=session_id, parents=[str(p) for p in parents], mode=MODES[mode], weights=list(weights),
             by_gene=by_gene, variant_count=count)).generation
@@ -113,9 +136,12 @@ class EvolutionClient:
             request.generation = generation
         return self._call("GetGeneration", request).generation
 
-    def express(self, session_id: str, generation: int | None = None, *,
-                meshes: bool = True) -> epb.ExpressVariantsResponse:
-        request = epb.ExpressVariantsRequest(session_id=session_id, include_meshes=meshes)
+    def express(self, session_id: str, generation: int | None = None, *, artifacts: bool = True,
+                media_types: Sequence[str] = ()) -> epb.ExpressVariantsResponse:
+        """The generation's phenotypes: values, and with ``artifacts`` the full view (only ``media_types``, if
+        given; every artifact the phenotype model makes, if not)."""
+        view = epb.PHENOTYPE_VIEW_FULL if artifacts else epb.PHENOTYPE_VIEW_BASIC
+        request = epb.ExpressVariantsRequest(session_id=session_id, view=view, media_types=list(media_types))
         if generation is not None:
             request.generation = generation
         return self._call("ExpressVariants", request)
@@ -131,8 +157,26 @@ class EvolutionClient:
         return self._call("CommitVariant", epb.CommitVariantRequest(session_id=session_id, variant=str(variant),
                                                                     author=author, message=message))
 
-    def lineage(self, session_id: str) -> epb.ListLineageResponse:
-        return self._call("ListLineage", epb.ListLineageRequest(session_id=session_id))
+    def list_lineage(self, session_id: str, *, page_size: int = 0, page_token: str = "") -> epb.ListLineageResponse:
+        """One page of the session's generations, by number (page_size 0: the service's default, 20)."""
+        return self._call("ListLineage", epb.ListLineageRequest(session_id=session_id, page_size=page_size,
+                                                                page_token=page_token))
+
+    def iter_lineage(self, session_id: str, *, page_size: int = 0) -> Iterator[epb.Generation]:
+        """Every generation of the session, by number, fetched a page at a time."""
+        return self._pages("ListLineage", epb.ListLineageRequest(session_id=session_id, page_size=page_size),
+                           lambda r: r.generations)
+
+    def list_operations(self, session_id: str, *, page_size: int = 0,
+                        page_token: str = "") -> epb.ListOperationsResponse:
+        """One page of the session's operation log, oldest first (page_size 0: the service's default, 100)."""
+        return self._call("ListOperations", epb.ListOperationsRequest(session_id=session_id, page_size=page_size,
+                                                                      page_token=page_token))
+
+    def iter_operations(self, session_id: str, *, page_size: int = 0) -> Iterator[epb.Operation]:
+        """The session's whole operation log, oldest first, fetched a page at a time."""
+        return self._pages("ListOperations", epb.ListOperationsRequest(session_id=session_id, page_size=page_size),
+                           lambda r: r.operations)
 
     def contact_sheet(self, session_id: str, generation: int | None = None, *, check: bool = False) -> bytes:
         request = epb.RenderContactSheetRequest(session_id=session_id, check_verdicts=check)

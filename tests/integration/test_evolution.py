@@ -8,10 +8,15 @@ import subprocess
 import sys
 from pathlib import Path
 
+import grpc
 import numpy as np
 import pytest
+import trimesh
 from PIL import Image
 
+from loom import ValidationError
+from loom.evolution.v1 import evolution_pb2 as epb
+from loom.evolution.v1 import evolution_pb2_grpc
 from loom.models.evolution import load_spec
 from loom.services import supervisor
 from loom.services.evolution import EvolutionClient
@@ -22,6 +27,7 @@ pytestmark = pytest.mark.integration
 
 GENES = EXAMPLES / "door" / "genes.yaml"
 PROJECT = EXAMPLES / "door" / "project.yaml"
+GLB = "model/gltf-binary"
 
 
 class Service:
@@ -77,16 +83,20 @@ def test_a_session_from_start_to_a_committed_revision_survives_a_restart_and_rep
     started = client.start(GENES.read_text(), spec_name="genes.yaml", seed=42, rate=1.0, author="test")
     sid = started.session.session_id
     g0 = started.generation
-    assert started.session.base_revision == head and len(g0.variants) == 8
+    assert started.session.base_revision == head and len(g0.variants) == 8 and not g0.HasField("parent")
     assert all(spec.check_mirrored(np.array(v.genes)) == [] for v in [g0.origin, *g0.variants])
     g1 = client.steer(sid, [(3, 0.5), (5, -0.5)])
     assert list(g1.origin.parents) == ["0.0", "0.3", "0.5"] and g1.parent == 0
 
-    # Phenotypes: the whole generation in the service's process, a GLB each.
-    expressed = client.express(sid, meshes=True)
+    # Phenotypes: the whole generation in the service's process, a GLB artifact each, a mesh with faces.
+    expressed = client.express(sid)
     assert [p.variant_id for p in expressed.phenotypes] == [f"1.{k}" for k in range(9)]
-    assert all(p.mesh_glb.media_type == "model/gltf-binary" and p.mesh_glb.data[:4] == b"glTF"
-               for p in expressed.phenotypes)
+    for p in expressed.phenotypes:
+        (artifact,) = p.artifacts
+        assert artifact.media_type == GLB and artifact.data[:4] == b"glTF"
+        mesh = trimesh.load(io.BytesIO(artifact.data), file_type="glb", force="mesh")
+        assert isinstance(mesh, trimesh.Trimesh) and len(mesh.faces) > 0
+    assert all(not p.artifacts and p.values for p in client.express(sid, artifacts=False).phenotypes)
     # Verdicts by dry runs: every member judged, nothing committed.
     checked = client.check(sid)
     for v in [checked.origin, *checked.variants]:
@@ -116,16 +126,16 @@ def test_a_session_from_start_to_a_committed_revision_survives_a_restart_and_rep
 
     committed = client.commit(sid, "4", author="test")
     assert committed.revision == head + 1 == run.client.head()
-    assert committed.variant.committed_revision == committed.revision
+    assert committed.variant.HasField("committed_revision") and committed.variant.committed_revision == committed.revision
     values = run.client.get(["form.lattice", "form.b_pillar_scale"])
     chosen = np.array(g3.variants[3].genes)
     assert values["form.b_pillar_scale"] == chosen[0]
     assert np.array_equal(values["form.lattice"].ravel(), chosen[1:])
     assert run.client.log(limit=1)[0].author == "test"
 
-    lineage = client.lineage(sid)
-    assert [g.number for g in lineage.generations] == [0, 1, 2, 3] and lineage.head_generation == 3
-    assert [o.name for o in lineage.operations] == ["start", "steer", "mate", "undo", "mutate", "commit"]
+    assert [g.number for g in client.iter_lineage(sid)] == [0, 1, 2, 3]
+    assert client.list_lineage(sid).head_generation == 3
+    assert [o.name for o in client.iter_operations(sid)] == ["start", "steer", "mate", "undo", "mutate", "commit"]
     sheet = Image.open(io.BytesIO(client.contact_sheet(sid, 1)))
     assert sheet.format == "PNG" and sheet.size[0] > 600
     assert Image.open(io.BytesIO(client.lineage_png(sid))).format == "PNG"
@@ -161,3 +171,56 @@ def test_loom_evolve_from_serve_to_commit(up):
         assert [o["operation"] for o in lineage["operations"]] == ["start", "steer", "commit"]
     finally:
         run.loom("evolve", "stop")
+
+
+def test_the_contract_pages_refuses_an_ambiguous_zero_and_types_its_artifacts(up, evolution):
+    run = up(PROJECT)
+    client = evolution(run.solver).client
+    text = GENES.read_text()
+
+    # variant_count: unset means 8; 0 is refused, naming the field, and makes nothing.
+    with pytest.raises(ValidationError) as refused:
+        client.start(text, count=0)
+    assert refused.value.problems == ["variant_count: 0 is below the minimum 1"]
+    assert client.sessions() == []
+    ids = [client.start(text, seed=k, count=1).session.session_id for k in range(4)]
+    first = client.session(ids[0])
+    assert len(first.generation.variants) == 1
+    with pytest.raises(ValidationError, match="^variant_count: 0 is below the minimum 1$"):
+        client.mutate(ids[0], count=0)
+    for _ in range(4):
+        client.mutate(ids[0], count=1)
+    assert len(client.mutate(ids[0]).variants) == 8
+
+    # Sessions a page at a time, oldest first; the convenience reads every page.
+    page = client.list_sessions(page_size=3)
+    assert [s.session_id for s in page.sessions] == ids[:3] and page.next_page_token
+    last = client.list_sessions(page_size=3, page_token=page.next_page_token)
+    assert [s.session_id for s in last.sessions] == ids[3:] and last.next_page_token == ""
+    assert [s.session_id for s in client.iter_sessions(page_size=1)] == ids == [s.session_id for s in client.sessions()]
+    assert len(client.list_sessions(page_size=10**6).sessions) == 4
+    # The lineage and the log likewise.
+    assert [g.number for g in client.iter_lineage(ids[0], page_size=2)] == [0, 1, 2, 3, 4, 5]
+    pages = client.list_lineage(ids[0], page_size=4)
+    assert len(pages.generations) == 4 and pages.head_generation == 5 and pages.next_page_token
+    assert [o.name for o in client.iter_operations(ids[0], page_size=2)] == ["start"] + ["mutate"] * 5
+
+    # A bad token or page size is INVALID_ARGUMENT naming it, on the wire as through the client.
+    with pytest.raises(ValidationError, match=r"^page_token: 'nope' is not a page token of this list"):
+        client.list_sessions(page_token="nope")
+    with pytest.raises(ValidationError, match="^page_token: .* is not a page token of this list"):
+        client.list_lineage(ids[1], page_token=pages.next_page_token)  # another session's
+    with pytest.raises(ValidationError, match=r"^page_size: -1 is negative \(0 means the default 20\)$"):
+        client.list_lineage(ids[0], page_size=-1)
+    with grpc.insecure_channel(client.address) as channel:
+        stub = evolution_pb2_grpc.EvolutionServiceStub(channel)
+        with pytest.raises(grpc.RpcError) as raw:
+            stub.ListOperations(epb.ListOperationsRequest(session_id=ids[0], page_token="nope"), timeout=30)
+        assert raw.value.code() == grpc.StatusCode.INVALID_ARGUMENT and "page_token: 'nope'" in raw.value.details()
+
+    # Artifacts by media type: the form's GLB, a mesh with faces; a media type the form does not make is refused.
+    (artifact,) = client.express(ids[0], 0, media_types=[GLB]).phenotypes[1].artifacts
+    mesh = trimesh.load(io.BytesIO(artifact.data), file_type="glb", force="mesh")
+    assert artifact.media_type == GLB and len(mesh.faces) > 0 and mesh.vertices.shape[1] == 3
+    with pytest.raises(ValidationError, match="no artifact of media type model/step"):
+        client.express(ids[0], media_types=["model/step"])
