@@ -2,7 +2,7 @@
 
 Each RPC is request in, one workbench call, response out; the conversions
 between the session model and the messages are the functions below, and the
-List RPCs page with :mod:`._paging`.  Every method is wrapped by
+List RPCs page with the services' page tokens (:mod:`loom.services._pages`).  Every method is wrapped by
 :func:`loom.services._rpc.rpc`, so Loom's exceptions become gRPC statuses.
 """
 
@@ -35,9 +35,9 @@ from loom.models.evolution import (
 )
 from loom.v1 import parameter_pb2
 
+from .. import _pages
 from .._rpc import rpc
 from .._server import create_server
-from . import _paging as paging
 
 OPERATORS = {"start": epb.OPERATOR_START, "mutate": epb.OPERATOR_MUTATE, "steer": epb.OPERATOR_STEER,
              "select": epb.OPERATOR_SELECT, "mate-random": epb.OPERATOR_MATE_RANDOM,
@@ -147,6 +147,27 @@ def _opt(msg: Any, field: str) -> Any:
     return getattr(msg, field) if msg.HasField(field) else None
 
 
+def page(request: Any, scope: str) -> tuple[int, int]:
+    """(offset, size) of the page a List request asks for: page_size and page_token checked (AIP-158).
+
+    A token is the offset of the page's first item, bound to ``scope`` (the RPC and its session): the lists
+    only grow at their end, so an offset names the same place in every later read.
+    """
+    size = _pages.page_size(request.page_size)
+    if not request.page_token:
+        return 0, size
+    offset = _pages.decode(request.page_token, scope)
+    if offset < 0:  # never issued: forged
+        raise ValidationError([f"page_token: {request.page_token[:40]!r} is not a page token of this list; "
+                               "pass the next_page_token of the previous page, or none for the first"])
+    return offset, size
+
+
+def next_token(offset: int, size: int, got: int, scope: str) -> str:
+    """The next_page_token after a page of ``size`` from ``offset`` that found ``got`` items (size + 1 asked)."""
+    return _pages.encode(offset + size, scope) if got > size else ""
+
+
 def variant_count(request: Any) -> int | None:
     """The request's variant_count: None when unset (the default, 8); ValidationError outside 1..8."""
     if not request.HasField("variant_count"):
@@ -202,13 +223,14 @@ class EvolutionServicer(evolution_pb2_grpc.EvolutionServiceServicer):
 
     @rpc
     def ListSessions(self, request, context):  # noqa: N802, ANN001
-        page = paging.page(request.page_size, request.page_token, paging.SESSIONS, paging.fingerprint("ListSessions"))
-        rows = self.workbench.sessions(offset=page.offset, limit=page.size + 1)
+        scope = "evolution.ListSessions"
+        offset, size = page(request, scope)
+        rows = self.workbench.sessions(offset=offset, limit=size + 1)
         return epb.ListSessionsResponse(sessions=[
             epb.SessionSummary(session_id=s["id"], name=s["name"], seed=s["seed"],
                                create_time=timestamp(s["created_at"]), head_generation=s["head"],
                                generation_count=s["generations"])
-            for s in rows[:page.size]], next_page_token=page.next_token(len(rows) > page.size))
+            for s in rows[:size]], next_page_token=next_token(offset, size, len(rows), scope))
 
     @rpc
     def MutateGeneration(self, request, context):  # noqa: N802, ANN001
@@ -274,22 +296,22 @@ class EvolutionServicer(evolution_pb2_grpc.EvolutionServiceServicer):
 
     @rpc
     def ListLineage(self, request, context):  # noqa: N802, ANN001
-        page = paging.page(request.page_size, request.page_token, paging.GENERATIONS,
-                           paging.fingerprint("ListLineage", request.session_id))
+        scope = f"evolution.ListLineage:{request.session_id}"
+        offset, size = page(request, scope)
         s = self.workbench.session(request.session_id)
-        head, generations = s.head, s.generations[page.offset:page.offset + page.size + 1]
-        return epb.ListLineageResponse(generations=[generation_to_pb(g) for g in generations[:page.size]],
+        head, generations = s.head, s.generations[offset:offset + size + 1]
+        return epb.ListLineageResponse(generations=[generation_to_pb(g) for g in generations[:size]],
                                        head_generation=head,
-                                       next_page_token=page.next_token(len(generations) > page.size))
+                                       next_page_token=next_token(offset, size, len(generations), scope))
 
     @rpc
     def ListOperations(self, request, context):  # noqa: N802, ANN001
-        page = paging.page(request.page_size, request.page_token, paging.OPERATIONS,
-                           paging.fingerprint("ListOperations", request.session_id))
-        rows = self.workbench.operations(request.session_id, offset=page.offset, limit=page.size + 1)
+        scope = f"evolution.ListOperations:{request.session_id}"
+        offset, size = page(request, scope)
+        rows = self.workbench.operations(request.session_id, offset=offset, limit=size + 1)
         ops = [epb.Operation(index=o["index"], name=o["operation"], settings_json=json.dumps(o["settings"]),
-                             create_time=timestamp(o["at"])) for o in rows[:page.size]]
-        return epb.ListOperationsResponse(operations=ops, next_page_token=page.next_token(len(rows) > page.size))
+                             create_time=timestamp(o["at"])) for o in rows[:size]]
+        return epb.ListOperationsResponse(operations=ops, next_page_token=next_token(offset, size, len(rows), scope))
 
     @rpc
     def RenderContactSheet(self, request, context):  # noqa: N802, ANN001

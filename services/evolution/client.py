@@ -158,7 +158,7 @@ class EvolutionClient:
                                                                     author=author, message=message))
 
     def list_lineage(self, session_id: str, *, page_size: int = 0, page_token: str = "") -> epb.ListLineageResponse:
-        """One page of the session's generations, by number (page_size 0: the service's default, 20)."""
+        """One page of the session's generations, by number (page_size 0: the service's default, 100)."""
         return self._call("ListLineage", epb.ListLineageRequest(session_id=session_id, page_size=page_size,
                                                                 page_token=page_token))
 

@@ -210,7 +210,7 @@ def test_the_contract_pages_refuses_an_ambiguous_zero_and_types_its_artifacts(up
         client.list_sessions(page_token="nope")
     with pytest.raises(ValidationError, match="^page_token: .* is not a page token of this list"):
         client.list_lineage(ids[1], page_token=pages.next_page_token)  # another session's
-    with pytest.raises(ValidationError, match=r"^page_size: -1 is negative \(0 means the default 20\)$"):
+    with pytest.raises(ValidationError, match="^page_size: -1 is below the minimum 0$"):
         client.list_lineage(ids[0], page_size=-1)
     with grpc.insecure_channel(client.address) as channel:
         stub = evolution_pb2_grpc.EvolutionServiceStub(channel)

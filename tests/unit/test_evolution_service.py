@@ -20,7 +20,8 @@ from loom import ValidationError
 from loom.evolution.v1 import evolution_pb2 as epb
 from loom.models.evolution import DryRun, Generation, Workbench
 from loom.services.evolution import EvolutionServicer, SqliteSessionStore
-from loom.services.evolution import _paging as paging
+from loom.services import _pages
+from loom.services.evolution._servicer import next_token, page
 
 GLB = "model/gltf-binary"
 SPEC = """
@@ -104,30 +105,27 @@ def start(servicer: EvolutionServicer, **fields: Any) -> epb.StartSessionRespons
 
 
 # -- page tokens -------------------------------------------------------------------------------------------------
-def test_a_page_token_is_opaque_and_belongs_to_its_query():
-    query = paging.fingerprint("ListLineage", "abc")
-    token = paging.encode(40, query)
+def test_a_page_token_is_an_opaque_offset_bound_to_its_list():
+    scope = "evolution.ListLineage:abc"
+    token = _pages.encode(40, scope)
     assert "40" not in token and "=" not in token
-    assert paging.page(10, token, paging.GENERATIONS, query) == paging.Page(40, 10, query)
-    other = paging.fingerprint("ListLineage", "abd")
-    with pytest.raises(ValidationError, match=r"page_token: '.+' is not a page token of this list"):
-        paging.page(10, token, paging.GENERATIONS, other)
-    for bad in ["x", "not a token!", paging.encode(-1, query), "A" * 300,
-                paging.encode(0, query)[:-2], "eyJvIjp0cnVlLCJxIjoiIn0"]:  # the last: {"o":true,"q":""}
-        with pytest.raises(ValidationError, match="page_token"):
-            paging.page(10, bad, paging.GENERATIONS, query)
+    assert page(epb.ListLineageRequest(page_size=10, page_token=token), scope) == (40, 10)
+    assert next_token(40, 10, 11, scope) == _pages.encode(50, scope) and next_token(40, 10, 10, scope) == ""
+    for bad in [token, _pages.encode(-1, "evolution.ListLineage:abd"), "x", "not a token!", "A" * 300, token[:-2]]:
+        with pytest.raises(ValidationError) as refused:
+            page(epb.ListLineageRequest(page_token=bad), "evolution.ListLineage:abd")
+        assert refused.value.problems == [f"page_token: {bad[:40]!r} is not a page token of this list; pass the "
+                                          "next_page_token of the previous page, or none for the first"]
+    with pytest.raises(ValidationError, match="page_token"):  # an offset never issued
+        page(epb.ListLineageRequest(page_token=_pages.encode(-1, scope)), scope)
 
 
 def test_page_size_zero_is_the_default_large_is_the_maximum_negative_is_refused():
-    q = paging.fingerprint("ListSessions")
-    assert paging.page(0, "", paging.SESSIONS, q).size == paging.SESSIONS.default == 100
-    assert paging.page(10**6, "", paging.SESSIONS, q).size == paging.SESSIONS.maximum == 1000
-    assert paging.page(0, "", paging.GENERATIONS, q).size == 20
-    assert paging.page(500, "", paging.GENERATIONS, q).size == 100
-    with pytest.raises(ValidationError, match=r"^page_size: -3 is negative \(0 means the default 100\)$"):
-        paging.page(-3, "", paging.SESSIONS, q)
-    p = paging.page(2, "", paging.SESSIONS, q)
-    assert p.next_token(False) == "" and paging.page(2, p.next_token(True), paging.SESSIONS, q).offset == 2
+    scope = "evolution.ListSessions"
+    assert page(epb.ListSessionsRequest(), scope) == (0, 100)
+    assert page(epb.ListSessionsRequest(page_size=10**6), scope) == (0, 1000)
+    with pytest.raises(ValidationError, match=r"^page_size: -3 is below the minimum 0$"):
+        page(epb.ListSessionsRequest(page_size=-3), scope)
 
 
 # -- the List RPCs -----------------------------------------------------------------------------------------------
@@ -169,12 +167,12 @@ def test_list_lineage_and_operations_page_and_refuse_each_others_tokens(service)
 
     other = start(service, variant_count=1).session.session_id
     message = refused(service, "ListLineage", session_id=other, page_token=first.next_page_token)
-    assert message.startswith(f"page_token: {first.next_page_token!r} is not a page token of this list")
+    assert message.startswith(f"page_token: {first.next_page_token[:40]!r} is not a page token of this list")
     assert "page_token" in refused(service, "ListOperations", session_id=sid, page_token=first.next_page_token)
     assert "page_token" in refused(service, "ListSessions", page_token=first.next_page_token)
     assert refused(service, "ListSessions", page_token="bogus").startswith("page_token: 'bogus' is not")
-    assert refused(service, "ListLineage", session_id=sid, page_size=-1).startswith("page_size: -1 is negative")
-    assert refused(service, "ListOperations", session_id=sid, page_size=-1).startswith("page_size: -1 is negative")
+    assert refused(service, "ListLineage", session_id=sid, page_size=-1) == "page_size: -1 is below the minimum 0"
+    assert refused(service, "ListOperations", session_id=sid, page_size=-1) == "page_size: -1 is below the minimum 0"
 
 
 # -- no zero that means something else ---------------------------------------------------------------------------
