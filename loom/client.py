@@ -48,6 +48,9 @@ CHANNEL_OPTIONS = [
     ("grpc.initial_reconnect_backoff_ms", 100),
     ("grpc.min_reconnect_backoff_ms", 100),
     ("grpc.max_reconnect_backoff_ms", 2000),
+    # No transparent retries: a failed model call fails its propagation whole (or goes to the next replica),
+    # and the retry machinery costs every call a little.
+    ("grpc.enable_retries", 0),
 ]
 
 

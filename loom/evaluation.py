@@ -69,9 +69,9 @@ def check_wanted(interface: Interface, wanted: Collection[str], *, who: str) -> 
 
 
 def _reply_problems(interface: Interface, outputs: Mapping[str, Any], *, who: str, wanted: Collection[str]) -> tuple[list[str], dict[str, Any]]:
-    declared = [o.name for o in interface.outputs]
-    asked = set(wanted) if wanted else set(declared)
-    problems = [f"{who}.{name}: missing from the reply" for name in declared
+    declared = interface.output_names
+    asked = set(wanted) if wanted else declared
+    problems = [f"{who}.{name}: missing from the reply" for name in interface.output_order
                 if name in asked and name not in outputs]
     result: dict[str, Any] = {}
     for name, value in outputs.items():

@@ -105,6 +105,8 @@ class Interface:
         object.__setattr__(self, "_by_name", {p.name: p for p in self.parameters})
         object.__setattr__(self, "_inputs", tuple(p for p in self.parameters if p.causality is Causality.INPUT))
         object.__setattr__(self, "_outputs", tuple(p for p in self.parameters if p.causality is Causality.OUTPUT))
+        object.__setattr__(self, "output_order", tuple(p.name for p in self._outputs))  # type: ignore[attr-defined]
+        object.__setattr__(self, "output_names", frozenset(self.output_order))  # type: ignore[attr-defined]
 
     def __getitem__(self, name: str) -> ParameterSpec:
         return self._by_name[name]  # type: ignore[attr-defined]

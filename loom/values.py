@@ -87,6 +87,9 @@ def normalize(spec: ParameterSpec, value: Any, given: ValueType | None = None) -
     does); otherwise it is read off the Python value.
     """
     t = spec.type
+    kind = type(value)
+    if given is None and ((kind is float and t is ValueType.REAL) or (kind is str and t is ValueType.TEXT)):
+        return value  # the common case, already in its Python type
     given = type_of(value) if given is None else given
     if not accepts(spec, given):
         got = kind_word(given) if given is not None else type(value).__name__
