@@ -50,6 +50,7 @@ def up(base: Path, name: str):  # noqa: ANN201
 
 def in_process_chain():  # noqa: ANN201
     """The four door models in this process, and a function running them in order on a B-pillar scale."""
+    from loom.paths import split_path
     from loom.project import bind, load_project
     from loom.services.model_host import instantiate
 
@@ -67,7 +68,7 @@ def in_process_chain():  # noqa: ANN201
                 inputs["b_pillar_scale"] = scale
             for conn in bound.connections:
                 if conn.target.startswith(f"{name}."):
-                    inputs[conn.target.split(".", 1)[1]] = conn.compute(values)
+                    inputs[split_path(conn.target).name] = conn.compute(values)
             for out, value in model.evaluate(inputs).items():
                 values[f"{name}.{out}"] = value
 

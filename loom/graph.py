@@ -24,6 +24,7 @@ from typing import Any
 import networkx as nx
 
 from ._exceptions import NotFoundError
+from .paths import split_path
 from .types import Causality, Interface
 
 Unit = tuple[str, ...]
@@ -160,7 +161,7 @@ class ModelGraph:
         lines = []
         for target, sources in grouped.items():
             connection = self.parameter_graph.edges[sources[0], target]["connection"]
-            param, names = target.partition(".")[2], [s.partition(".")[2] for s in sources]
+            param, names = split_path(target).name, [split_path(s).name for s in sources]
             if getattr(connection, "expression_text", None):
                 lines.append(f"{param} ← ƒ({', '.join(names)})")
             else:

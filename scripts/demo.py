@@ -58,6 +58,7 @@ def main() -> int:
     from loom.client import SolverClient
     from loom.cli._up import read_run_file
     from loom.models.form import render_before_after
+    from loom.paths import split_path
     from loom.values import describe
 
     console = Console()
@@ -73,8 +74,8 @@ def main() -> int:
             head = client.head()
             before = client.get(["form", "glass"], revision=1, blob_data=True)
             after = client.get(["form", "glass"], revision=head, blob_data=True)
-            form_before = {k.split(".", 1)[1]: v for k, v in before.items() if k.startswith("form.")}
-            form_after = {k.split(".", 1)[1]: v for k, v in after.items() if k.startswith("form.")}
+            form_before = {split_path(k).name: v for k, v in before.items() if split_path(k).model == "form"}
+            form_after = {split_path(k).name: v for k, v in after.items() if split_path(k).model == "form"}
             render_before_after(form_before, form_after, OUT / "door_before_after.png",
                                 labels=("revision 1: baseline", f"revision {head}: B-pillar × 1.4"),
                                 title="The door before and after the B-pillar change")

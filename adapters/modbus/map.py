@@ -46,6 +46,7 @@ from loom._yaml import Entries, YamlReader, read_text
 from loom._yaml import hint as _hint
 from loom._yaml import line as _line
 from loom import ParameterSpec, ValueType
+from loom.paths import is_path, split_path
 from loom.units import UnitError, conversion, parse_quantity
 
 from ._codec import BOOL, DEFAULT_WORD_ORDER, FORMATS, WORD_ORDERS, Encoding
@@ -192,7 +193,7 @@ class RegisterMap:
         seen: dict[str, Entry] = {}
         for e in self.entries:
             spec = self._lookup(e, project.models)
-            model = e.path.partition(".")[0]
+            model = split_path(e.path).model
             if e.is_bit and spec.type is not ValueType.BOOLEAN:
                 raise self._error(e, f"{_TABLE_WORDS[e.table]} hold booleans; {e.path} is "
                                      f"{spec.type.name.lower()} (map it to a register)")
@@ -220,7 +221,7 @@ class RegisterMap:
         return specs
 
     def _lookup(self, e: Entry, models: Mapping[str, Any]) -> ParameterSpec:
-        model, _, param = e.path.partition(".")
+        model, param = split_path(e.path)
         if model not in models:
             raise self._error(e, f"the project has no model {model}{_hint(model, models)}")
         interface = models[model]
@@ -374,8 +375,7 @@ class _Loader(YamlReader):
               write: tuple[Network, ...] | None) -> Entry:
         keys = self.mapping(node, where, _ENTRY_KEYS, required=("path", "address"))
         path = self.text(keys["path"][1], f"{where}.path")
-        model, dot, param = path.partition(".")
-        if not (dot and model.isidentifier() and param.isidentifier()):
+        if not is_path(path):
             raise self.error(keys["path"][1], f"{where}.path: {path!r} is not model.parameter")
         is_bit = table in BIT_TABLES
         if "type" in keys:

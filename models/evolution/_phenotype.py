@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from loom.paths import split_path
+
 from ._session import Generation, Session, Variant
 
 #: Inputs of the form model a phenotype needs besides the genes.
@@ -38,7 +40,7 @@ class FormPhenotype:
         out = {name: session.base[f"{self.model}.{name}"] for name in FORM_INPUTS
                if f"{self.model}.{name}" in session.base}
         for path, value in session.values(genes).items():
-            model, _, param = path.partition(".")
+            model, param = split_path(path)
             if model == self.model:
                 out[param] = value
         return out
@@ -134,7 +136,7 @@ def verdict_label(variant: Variant, spec_verdicts: Sequence[str]) -> str:
         if path not in v.values:
             continue
         x, unit = v.values[path], format_unit(v.units.get(path, ""))
-        name = path.split(".", 1)[1]
+        name = split_path(path).name
         if isinstance(x, bool):
             parts.append(f"{name} {'✓' if x else '✗'}")
         elif isinstance(x, (int, float)):

@@ -28,6 +28,7 @@ import yaml
 
 from loom._exceptions import ValidationError
 from loom import Interface, ValueType
+from loom.paths import split_path
 from loom.units import UnitError, conversion, parse_quantity
 
 #: What a generation does with a variant that breaks a constraint.
@@ -284,11 +285,11 @@ class GeneSpec:
             if spec.maximum is not None and g.maximum > spec.maximum:
                 problems.append(f"{at}: maximum {g.maximum:g} is above the parameter's {spec.maximum:g}")
         for path in (*self.verdicts, *(c.path for c in self.constraints)):
-            model, _, param = path.partition(".")
+            model, param = split_path(path)
             if model not in interfaces or param not in {p.name for p in interfaces[model].parameters}:
                 problems.append(f"{who}: verdict {path}: no such parameter in the project")
         for c in self.constraints:
-            model, _, param = c.path.partition(".")
+            model, param = split_path(c.path)
             if model in interfaces and param in {p.name for p in interfaces[model].parameters} and c.unit:
                 try:
                     conversion(c.unit, interfaces[model][param].unit)

@@ -19,6 +19,7 @@ from google.protobuf.timestamp_pb2 import Timestamp
 from loom import Blob
 from loom._exceptions import ValidationError
 from loom.codec import to_proto
+from loom.paths import split_path
 from loom.evolution.v1 import evolution_pb2 as epb
 from loom.evolution.v1 import evolution_pb2_grpc
 from loom.models.evolution import (
@@ -279,7 +280,7 @@ class EvolutionServicer(evolution_pb2_grpc.EvolutionServiceServicer):
         interfaces = self.workbench.interfaces()
         out = {}
         for path in (phenotypes[0].values if phenotypes else {}):
-            model, _, param = path.partition(".")
+            model, param = split_path(path)
             out[path] = interfaces[model][param].unit
         return out
 
