@@ -211,6 +211,7 @@ def cmd_start(args) -> int:  # noqa: ANN001
     with _client(args) as client:
         r = client.start(text, spec_name=spec_path.name, seed=args.seed, rate=args.rate, count=args.count,
                          check=args.check, author=args.author)
+    args.session = r.session.session_id
     if args.json:
         _show.print_json({"session": r.session.session_id, "seed": r.session.seed,
                           "base_revision": r.session.base_revision, **generation_json(r.generation)})
@@ -349,8 +350,34 @@ def cmd_lineage(args) -> int:  # noqa: ANN001
 
 
 # -- the interactive loop -------------------------------------------------------------------------------------------
-HELP = """commands: mutate [--rate R] | rate R | rank 3+ 5- ... | select N | mate 2 7 [--average] [--weights 2,1]
-          undo [G] | check | commit N | sheet [-o FILE] | lineage [-o FILE] | show | sessions | help | quit"""
+HELP = """commands: start GENES [--seed N] | mutate [--rate R] | rate R | rank 3+ 5- ... | select N
+          mate 2 7 [--average] [--weights 2,1] | undo [G] | check | commit N | sheet [-o FILE]
+          lineage [-o FILE] | show | sessions | help | quit      (arrow keys edit and recall lines)"""
+#: The interactive loop's history, in the run folder; kept across sessions.
+HISTORY_FILE = "evolve_history"
+HISTORY_LENGTH = 1000
+
+
+def _line_editing(history: Path):  # noqa: ANN202
+    """GNU readline's editing and history for input(), if this Python has it; a function that saves the history."""
+    try:
+        import readline
+    except ImportError:  # a Python built without readline: plain input() still works
+        return lambda: None
+    readline.set_history_length(HISTORY_LENGTH)
+    try:
+        readline.read_history_file(history)
+    except OSError:
+        pass
+
+    def save() -> None:
+        try:
+            history.parent.mkdir(parents=True, exist_ok=True)
+            readline.write_history_file(history)
+        except OSError:
+            pass
+
+    return save
 
 
 def cmd_interactive(args) -> int:  # noqa: ANN001
@@ -359,9 +386,20 @@ def cmd_interactive(args) -> int:  # noqa: ANN001
     parser = argparse.ArgumentParser(prog="evolve>", add_help=False, exit_on_error=False)
     sub = parser.add_subparsers(dest="evolve_command", required=True)
     _add_operations(sub)
+    _add_start(sub)
     rate: float | None = None
     sheet = _run_dir(args) / SHEET_FILE
+    save_history = _line_editing(_run_dir(args) / HISTORY_FILE)
     _show.console.print(HELP)
+    try:
+        return _loop(args, parser, sheet, rate)
+    finally:
+        save_history()
+
+
+def _loop(args, parser, sheet: Path, rate: float | None) -> int:  # noqa: ANN001
+    from . import _show
+
     while True:
         try:
             line = input("evolve> ").strip()
@@ -394,7 +432,10 @@ def cmd_interactive(args) -> int:  # noqa: ANN001
             sub_args.rate = rate
         try:
             sub_args.func(sub_args)
-            if sub_args.evolve_command in ("mutate", "rank", "select", "mate", "undo", "check") and not args.no_sheet:
+            if sub_args.evolve_command == "start":  # later commands work on the session just started
+                args.session = sub_args.session
+            if sub_args.evolve_command in ("start", "mutate", "rank", "select", "mate", "undo", "check") \
+                    and not args.no_sheet:
                 sub_args.output, sub_args.generation, sub_args.check = str(sheet), None, False
                 cmd_sheet(sub_args)
         except LoomError as exc:
@@ -402,6 +443,18 @@ def cmd_interactive(args) -> int:  # noqa: ANN001
 
 
 # -- the parser -----------------------------------------------------------------------------------------------------
+def _add_start(sub) -> None:  # noqa: ANN001
+    s = sub.add_parser("start", help="start a session over a gene spec (YAML)")
+    s.set_defaults(func=cmd_start)
+    s.add_argument("genes", help="the gene spec, e.g. examples/door/genes.yaml")
+    s.add_argument("--seed", type=int, default=None, help="default: a random one (printed)")
+    s.add_argument("--rate", type=float, default=None, help="the mutation rate of generation 0 (default 1)")
+    s.add_argument("--count", type=int, default=None, help="variants a generation, 1 to 8 (default 8)")
+    s.add_argument("--check", action="store_true", help="check every new generation by dry runs as it is made")
+    s.add_argument("--author", default="cli")
+    s.add_argument("--json", action="store_true", help="machine-readable output")
+
+
 def _add_operations(sub) -> None:  # noqa: ANN001
     def add(name: str, func, help: str) -> argparse.ArgumentParser:  # noqa: ANN001
         p = sub.add_parser(name, help=help, description=help)
@@ -467,13 +520,5 @@ def register(sub) -> None:  # noqa: ANN001
     s.add_argument("--json", action="store_true", help="machine-readable output")
     s = evolve.add_parser("stop", help="stop the background evolution service")
     s.set_defaults(func=cmd_stop)
-    s = evolve.add_parser("start", help="start a session over a gene spec (YAML)")
-    s.set_defaults(func=cmd_start)
-    s.add_argument("genes", help="the gene spec, e.g. examples/door/genes.yaml")
-    s.add_argument("--seed", type=int, default=None, help="default: a random one (printed)")
-    s.add_argument("--rate", type=float, default=None, help="the mutation rate of generation 0 (default 1)")
-    s.add_argument("--count", type=int, default=None, help="variants a generation, 1 to 8 (default 8)")
-    s.add_argument("--check", action="store_true", help="check every new generation by dry runs as it is made")
-    s.add_argument("--author", default="cli")
-    s.add_argument("--json", action="store_true", help="machine-readable output")
+    _add_start(evolve)
     _add_operations(evolve)

@@ -224,3 +224,68 @@ def test_the_contract_pages_refuses_an_ambiguous_zero_and_types_its_artifacts(up
     assert artifact.media_type == GLB and len(mesh.faces) > 0 and mesh.vertices.shape[1] == 3
     with pytest.raises(ValidationError, match="no artifact of media type model/step"):
         client.express(ids[0], media_types=["model/step"])
+
+
+class _Terminal:
+    """``loom`` on a pseudo-terminal, so that readline edits lines as it does for a person."""
+
+    def __init__(self, run, *args: str) -> None:  # noqa: ANN001
+        import os
+        import pty
+
+        from .conftest import cli_env
+
+        env = cli_env(run.run_dir) | {"TERM": "xterm", "COLUMNS": "160"}
+        self.pid, self.fd = pty.fork()
+        if self.pid == 0:  # the child: become `loom ...` in the project's folder
+            os.chdir(run.run_dir.parent)
+            os.execve(sys.executable, [sys.executable, "-m", "loom", *args], env)
+        self.seen = ""
+
+    def until(self, text: str, count: int, timeout: float = 60.0) -> str:
+        """Read until ``text`` has appeared ``count`` times in all output so far."""
+        import os
+        import select
+        import time
+
+        deadline = time.monotonic() + timeout
+        while self.seen.count(text) < count:
+            left = deadline - time.monotonic()
+            assert left > 0, f"no {text!r} #{count} within {timeout:g} s; output so far:\n{self.seen[-2000:]}"
+            ready, _, _ = select.select([self.fd], [], [], left)
+            if ready:
+                self.seen += os.read(self.fd, 65536).decode(errors="replace")
+        return self.seen
+
+    def type(self, keys: str) -> None:
+        import os
+
+        os.write(self.fd, keys.encode())
+
+    def wait(self) -> int:
+        import os
+
+        return os.waitstatus_to_exitcode(os.waitpid(self.pid, 0)[1])
+
+
+def test_the_interactive_loop_starts_a_session_and_recalls_lines_with_the_arrow_keys(up):
+    run = up(PROJECT)
+    try:
+        run.loom("evolve", "serve", check=True)
+        term = _Terminal(run, "evolve", "--no-sheet")
+        term.until("evolve> ", 1)
+        term.type(f"start {GENES} --seed 5\r")
+        term.until("evolve> ", 2)
+        term.type("mutate --rate 0.5\r")
+        term.until("evolve> ", 3)
+        term.type("\x1b[A\r")  # the up arrow recalls the last line: a second mutation
+        term.until("evolve> ", 4)
+        term.type("quit\r")
+        assert term.wait() == 0
+        assert "session " in term.seen and "(seed 5)" in term.seen
+        sessions = json.loads(run.loom("evolve", "sessions", "--json", check=True).stdout)
+        assert len(sessions) == 1 and sessions[0]["head"] == 2  # start, mutate, and the recalled mutate
+        history = (run.run_dir / "evolve_history").read_text().splitlines()
+        assert history[-3:] == [f"start {GENES} --seed 5", "mutate --rate 0.5", "quit"]  # a repeat is kept once
+    finally:
+        run.loom("evolve", "stop")
