@@ -398,6 +398,9 @@ def _parser() -> argparse.ArgumentParser:
     from ._modbus import register as register_modbus
 
     register_modbus(sub)  # loom modbus serve | poll MAP
+    from ._journal import register as register_journal
+
+    register_journal(sub)  # loom resolve | journal stats | journal prune
     from ._evolve import register as register_evolve
 
     register_evolve(sub)  # loom evolve serve | start GENES | mutate | rank | mate | undo | commit | sheet

@@ -29,18 +29,16 @@ drops the bytes of old blobs and keeps every value.
 Revisions are numbered 1, 2, 3 ... without gaps and are never changed once
 written: the schema refuses updates and deletes (pruning deletes blob bytes only,
 and records what it dropped).  The schema and the durability tests are described
-in docs/journal.md.  ``python -m loom.journal stats|prune JOURNAL`` runs the
+in docs/journal.md.  ``loom journal stats|prune`` runs the
 maintenance from a shell.
 """
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import re
 import sqlite3
-import sys
 import threading
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -1116,48 +1114,3 @@ def _records(conn: sqlite3.Connection, low: int, high: int, *, include_changes: 
 
 
 # -- maintenance from a shell ----------------------------------------------------
-def main(argv: list[str] | None = None) -> int:
-    """``python -m loom.journal stats JOURNAL`` / ``prune JOURNAL --keep-revisions N [--vacuum]``."""
-    parser = argparse.ArgumentParser(prog="python -m loom.journal", description="Inspect or prune a Loom journal.")
-    commands = parser.add_subparsers(dest="command", required=True)
-    stats = commands.add_parser("stats", help="revisions, bytes in use, bytes per revision, blobs per media type")
-    stats.add_argument("journal")
-    stats.add_argument("--json", action="store_true", help="print the figures as JSON")
-    prune = commands.add_parser("prune", help="drop the bytes of old blobs; every value is kept")
-    prune.add_argument("journal")
-    prune.add_argument("--keep-revisions", type=int, required=True, metavar="N",
-                       help="keep the blobs of the head state and of the last N revisions")
-    prune.add_argument("--vacuum", action="store_true", help="give the freed pages back to the file system")
-    args = parser.parse_args(argv)
-    path = Path(args.journal)
-    try:
-        if not path.is_file():
-            raise JournalError(f"{_WHO}: {path} does not exist")
-        with Journal(path) as journal:
-            if args.command == "prune":
-                report = journal.prune_blobs(args.keep_revisions, vacuum=args.vacuum)
-                print(f"dropped the bytes of {report.blob_count} blobs ({report.stored_bytes / 1e6:.2f} MB stored); "
-                      f"{report.held} blobs kept (the head state's and those of revisions "
-                      f"{max(report.head_revision - report.keep_revisions + 1, 1)}..{report.head_revision})")
-                return 0
-            figures = journal.stats()
-    except (JournalError, ValidationError) as exc:
-        print(exc.message, file=sys.stderr)
-        return 1
-    if args.json:
-        print(json.dumps({"revisions": figures.revisions, "used_bytes": figures.used_bytes,
-                          "file_bytes": figures.file_bytes, "bytes_per_revision": figures.bytes_per_revision,
-                          "value_bytes": figures.value_bytes, "prunes": figures.prunes,
-                          "blobs": {m: {**vars(b), "ratio": b.ratio} for m, b in figures.blobs.items()}}, indent=2))
-        return 0
-    print(f"{figures.revisions} revisions, {figures.used_bytes / 1e6:.2f} MB in use "
-          f"({figures.bytes_per_revision / 1e6:.3f} MB per revision), values {figures.value_bytes / 1e6:.2f} MB, "
-          f"{figures.prunes} prunes")
-    for media, b in figures.blobs.items():
-        print(f"  {media}: {b.count} blobs, {b.size_bytes / 1e6:.2f} MB; {b.held} held, "
-              f"{b.held_bytes / 1e6:.2f} MB stored in {b.stored_bytes / 1e6:.2f} MB ({b.ratio:.1f}x)")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

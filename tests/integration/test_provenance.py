@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import signal
+import json
 import os
+import signal
 import threading
 from pathlib import Path
 
@@ -106,3 +107,19 @@ def test_a_model_back_with_an_interface_the_project_cannot_bind_is_refused_by_na
     proc = run.loom("set", "v.x=2")
     assert proc.returncode == 1 and f"v at {address} changed (1 → 3" in proc.stderr
     assert run.client.head() == 1
+
+
+def test_loom_resolve_and_loom_journal_on_the_command_line(up, tmp_path: Path):
+    project, version_file = _project(tmp_path, "1 2")
+    run = up(project)
+    run.loom("set", "v.x=4", check=True)
+    resolved = json.loads(run.loom("resolve", "--json", check=True).stdout)
+    assert resolved == {"revision": 3, "changes": []}
+    head = run.client.log(limit=1)[0]
+    assert (head.message, head.author) == ("re-solve", "cli")
+    stats = json.loads(run.loom("journal", "stats", "--json", check=True).stdout)
+    assert stats["revisions"] == 3 and stats["used_bytes"] > 0
+    pruned = run.loom("journal", "prune", "--keep-revisions", "1", check=True)
+    assert "every value is kept" in pruned.stdout
+    missing = run.loom("journal", "stats", str(tmp_path / "nowhere.sqlite3"))
+    assert missing.returncode == 1 and f"{tmp_path / 'nowhere.sqlite3'}: no such journal" in missing.stderr

@@ -500,19 +500,21 @@ def test_stats_give_bytes_per_revision_and_blobs_per_media_type(journal):
 
 
 def test_the_maintenance_commands(tmp_path, capsys):
+    from loom.cli import main
+
     path = tmp_path / "journal.sqlite3"
     with Journal(path) as j:
         for m in meshes(3):
             set_values(j, {"glass.mesh": m})
-    assert journal_module.main(["prune", str(path), "--keep-revisions", "1"]) == 0
+    assert main(["journal", "prune", str(path), "--keep-revisions", "1"]) == 0
     assert capsys.readouterr().out.startswith("dropped the bytes of 1 blobs (")
-    assert journal_module.main(["stats", str(path), "--json"]) == 0
+    assert main(["journal", "stats", str(path), "--json"]) == 0
     figures = __import__("json").loads(capsys.readouterr().out)
     assert figures["revisions"] == 3 and figures["prunes"] == 1 and figures["blobs"]["model/stl"]["held"] == 2
-    assert journal_module.main(["stats", str(path)]) == 0
+    assert main(["journal", "stats", str(path)]) == 0
     assert "3 revisions" in capsys.readouterr().out
-    assert journal_module.main(["stats", str(tmp_path / "none.sqlite3")]) == 1
-    assert capsys.readouterr().err == f"journal: {tmp_path / 'none.sqlite3'} does not exist\n"
+    assert main(["journal", "stats", str(tmp_path / "none.sqlite3")]) == 1
+    assert capsys.readouterr().err == f"loom journal: {tmp_path / 'none.sqlite3'}: no such journal\n"
 
 
 # -- model stamps --------------------------------------------------------------------
