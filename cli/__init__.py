@@ -340,9 +340,23 @@ def cmd_graph(args) -> int:  # noqa: ANN001
 
 
 # -- parser -----------------------------------------------------------------------
+class _Version(argparse.Action):
+    """``loom --version``: looked up in the installed distribution's metadata only when asked."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS, **kwargs: Any) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:  # noqa: ANN001
+        import loom
+
+        print(f"loom {loom.__version__} (distribution loom-mdo)")  # on stdout, as argparse's own version action
+        parser.exit()
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="loom", description="Wire engineering models together.",
                                      formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n")[1])
+    parser.add_argument("--version", action=_Version, help="the version of Loom and its distribution, then exit")
     parser.add_argument("--run-dir", default="", help="where `loom up` keeps its run file (env LOOM_RUN_DIR; .loom)")
     parser.add_argument("--solver", default="", help="the solver's host:port (env LOOM_SOLVER; default: the running "
                                                      "project's)")

@@ -53,3 +53,15 @@ __all__ = [
     "ValueType",
     "func_model",
 ]
+
+
+def __getattr__(name: str) -> str:
+    """``loom.__version__``: the installed distribution's (``loom-mdo``), looked up on first use."""
+    if name == "__version__":
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            return version("loom-mdo")
+        except PackageNotFoundError:  # imported from a tree that was never installed
+            return "0+unknown"
+    raise AttributeError(f"module 'loom' has no attribute {name!r}")
