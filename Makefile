@@ -10,7 +10,7 @@ HEALTH_PROBE_VERSION := v0.4.63
 NODE_HOST := tests/integration/hosts/node
 export PATH := $(CURDIR)/$(BIN):$(TOOLS):$(PATH)
 
-.PHONY: setup proto tools mbpoll node-hosts lint contract-release test test-unit test-integration demo bench clean
+.PHONY: setup proto tools mbpoll node-hosts lint contract-release test test-unit test-integration demo bench dist clean
 
 setup: $(VENV)/.installed proto
 
@@ -18,6 +18,8 @@ $(VENV)/.installed: requirements.lock pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r requirements.lock
 	$(BIN)/python scripts/gen_proto.py
+	@# the distribution was called `loom` before 0.2.0 (now loom-mdo): a venv of then has it beside the new one
+	@if $(BIN)/python -m pip show --quiet loom >/dev/null 2>&1; then $(BIN)/python -m pip uninstall --quiet -y loom; fi
 	$(BIN)/python -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 	touch $@
 
@@ -78,6 +80,11 @@ demo: setup
 
 bench: setup
 	$(BIN)/python benchmarks/run_all.py
+
+# The sdist and, built from it, the wheel (the build generates the contract's code from proto/): into out/dist/.
+dist: setup
+	rm -rf out/dist
+	$(BIN)/python -m build --outdir out/dist .
 
 clean:
 	-$(BIN)/loom down
