@@ -83,8 +83,8 @@ def test_a_scenario_runs_with_a_line_per_step_and_a_closing_count(up):
     assert bad.returncode == 1
     lines = bad.stdout.strip().splitlines()
     assert lines[-1] == "1 passed, 1 failed"
-    assert lines[0] == ("✗ step 1: a weaker pump — pump.head: expected increased, went 27.7053 m -> 19.3735 m; "
-                        "pipe.flow: expected < 1 m**3/h, got 32.5915 m ** 3 / h")
+    assert lines[0] == ("✗ step 1: a weaker pump — pump.head: expected increased from 27.7053 m vs got 19.3735 m; "
+                        "pipe.flow: expected < 1 m**3/h vs got 32.5915 m**3/h")
 
 
 def test_a_bad_scenario_file_names_its_line(up, tmp_path):
@@ -94,7 +94,7 @@ def test_a_bad_scenario_file_names_its_line(up, tmp_path):
     proc = run.loom("run", str(bad))
     assert proc.returncode == 1
     assert proc.stderr.strip() == (f"loom run: {bad}:4: pump.head: unknown comparison 'bigger' (expected one of "
-                                   "equals, approx, gt, ge, lt, le, between, increased, decreased, unchanged)")
+                                   "equals, approx, gt, ge, lt, le, between, increased, decreased, unchanged, sha256)")
 
 
 def test_an_exported_journal_replays_as_a_passing_scenario_and_replay_finds_no_difference(up, tmp_path):
