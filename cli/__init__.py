@@ -5,16 +5,19 @@
     loom describe [MODEL]      the project, or one model's parameters
     loom get [PATH...]         values, at the head or --revision N
     loom set PATH=VALUE...     propagate a change set ('glass.thickness=4.5 mm')
-    loom run SCENARIO          run a scenario; 'N passed, N failed'; exit 1 on a failure
+    loom run SCENARIO          run a scenario; 'N passed, N failed'; exit 1 on a failure (--from defaults, --junit F)
     loom log | diff A [B] | revert N
     loom replay JOURNAL        re-apply a journal to the running project; list what differs
     loom export [-o FILE]      the journal as a scenario
-    loom graph [-o FILE]       a PNG picture of the models and their connections
+    loom graph [-o FILE]       a picture of the models and their connections (.png, .svg or .pdf)
     loom modbus serve | poll MAP   the project on Modbus TCP: a server for panels, a poller of devices
     loom evolve ...            interactive evolution of the door's form (see `loom evolve --help`)
 
 Reading commands take ``--json``.  Errors are one line on stderr and exit code 1
-(2 for a usage error); never a traceback.
+(2 for a usage error); never a traceback.  With ``--json`` (any command) the line
+is JSON: {"error": {"code": ..., "reason": ..., "message": ..., "metadata": {...}}}.
+A model that timed out names the setting to raise; a model that raised, in a
+process `loom up` runs, names the log that holds its traceback.
 """
 
 from __future__ import annotations
@@ -27,10 +30,21 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from loom._exceptions import LoomError
+from loom._exceptions import LoomError, NotFoundError
 from loom.values import describe as describe_value
 
 __all__ = ["main"]
+
+
+class UsageError(LoomError):
+    """The command was given something it cannot use (found by the CLI itself, before any call)."""
+
+    reason = "USAGE"
+
+
+#: The gRPC-style code of the CLI's own errors (the others' come from loom._status).
+_CLI_CODES = {"USAGE": "INVALID_ARGUMENT", "PROJECT_NOT_RUNNING": "FAILED_PRECONDITION",
+              "PROJECT_ALREADY_RUNNING": "FAILED_PRECONDITION"}
 
 
 def _client(args):  # noqa: ANN001, ANN202
@@ -103,7 +117,7 @@ def cmd_describe(args) -> int:  # noqa: ANN001
         info = client.describe()
     if args.model:
         if args.model not in info.models:
-            raise LoomError(f"{args.model}: no such model (the project has {', '.join(info.models)})")
+            raise NotFoundError(f"{args.model}: no such model (the project has {', '.join(info.models)})")
         iface = info.models[args.model]
         rows = []
         for p in iface.parameters:
@@ -160,7 +174,7 @@ def cmd_get(args) -> int:  # noqa: ANN001
     if args.output:
         blobs = [(p, v) for p, (v, _) in values.items() if hasattr(v, "media_type")]
         if len(blobs) != 1:
-            raise LoomError(f"-o writes one blob; the paths given hold {len(blobs)}")
+            raise UsageError(f"-o writes one blob; the paths given hold {len(blobs)}")
         Path(args.output).parent.mkdir(parents=True, exist_ok=True)
         Path(args.output).write_bytes(blobs[0][1].data)
         _show.console.print(f"wrote {blobs[0][0]} ({describe_value(blobs[0][1])}) to {args.output}")
@@ -181,7 +195,7 @@ def _parse_assignments(items: Sequence[str]) -> dict[str, Any]:
     for item in items:
         path, sep, text = item.partition("=")
         if not sep or not path.strip():
-            raise LoomError(f"{item!r}: expected model.parameter=value")
+            raise UsageError(f"{item!r}: expected model.parameter=value")
         text = text.strip()
         value: Any = text
         if text.startswith("["):
@@ -190,7 +204,7 @@ def _parse_assignments(items: Sequence[str]) -> dict[str, Any]:
 
                 value = np.array(json.loads(text), dtype=float)
             except (ValueError, TypeError) as exc:
-                raise LoomError(f"{path}: {text!r} is not a JSON array of numbers") from exc
+                raise UsageError(f"{path}: {text!r} is not a JSON array of numbers") from exc
         changes[path.strip()] = value
     return changes
 
@@ -200,46 +214,139 @@ def cmd_set(args) -> int:  # noqa: ANN001
 
     changes = _parse_assignments(args.assignments)
     if not changes:
-        raise LoomError("nothing to set: give model.parameter=value")
+        raise UsageError("nothing to set: give model.parameter=value")
+    def on_event(event) -> None:  # noqa: ANN001
+        line = _show.event_line(event)
+        if line:
+            _show.console.print(line)
+
     with _client(args) as client:
-        on_event = None if args.json else (lambda e: _show.console.print(_show.event_line(e)))
         result = client.propagate(changes, author=args.author, message=args.message, dry_run=args.dry_run,
-                                  base_revision=args.base, on_event=on_event)
+                                  base_revision=args.base, on_event=None if args.json else on_event)
+    # The engine commits nothing for a change set that changes nothing, and answers with the head.
     if args.json:
-        _show.print_json({"revision": result.revision, "dry_run": result.dry_run, "seconds": result.seconds,
-                          "evaluated_models": result.evaluated_models,
+        _show.print_json({"revision": result.revision, "changed": bool(result.changes), "dry_run": result.dry_run,
+                          "seconds": result.seconds, "evaluated_models": result.evaluated_models,
                           "changes": [{"path": c.path, "old": c.old, "new": c.new, "unit": c.unit}
                                       for c in result.changes]})
+        return 0
+    if not result.changes:
+        _show.console.print(f"nothing changed: revision {result.revision} already has these values"
+                            + (" (dry run)" if result.dry_run else ""))
         return 0
     _show.changes_table(result.changes, title=("dry run: " if result.dry_run else f"revision {result.revision}: ")
                         + f"{len(result.changes)} values changed")
     return 0
 
 
-def cmd_run(args) -> int:  # noqa: ANN001
+def _count(text: str) -> int:
+    """A number of things: 0 or more."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: give 0 or more") from None
+    return n
+
+
+def _start(text: str) -> str | int:
+    """--from: head, defaults or a revision number."""
+    from loom.scenario import start_revision
+
+    try:
+        start_revision(text)
+    except LoomError as exc:
+        raise argparse.ArgumentTypeError(exc.message) from None
+    return text if text in ("head", "defaults") else int(text)
+
+
+def _write_junit(args, scenario, results, error: LoomError | None = None) -> None:  # noqa: ANN001
     from loom import scenario as sc
     from . import _show
 
-    scenario = sc.load_scenario(args.scenario)
+    out = Path(args.junit)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(sc.junit_xml(scenario, results, error=error), encoding="utf-8")
+    if not args.json:
+        _show.console.print(f"wrote the JUnit XML report to {out}")
 
-    def on_step(i: int, r) -> None:  # noqa: ANN001
-        if r.passed:
-            _show.console.print(f"✓ step {i}: {r.step.name} — {r.checked} expectations hold (revision {r.revision})")
-        else:
-            _show.console.print(f"✗ step {i}: {r.step.name} — " + "; ".join(([r.error] if r.error else [])
-                                                                            + r.failures))
 
-    with _client(args) as client:
-        results = sc.run(scenario, client, author=args.author, on_step=None if args.json else on_step)
+def cmd_run(args) -> int:  # noqa: ANN001
+    from loom import scenario as sc
+    from . import _show
+    from ._up import explain
+
+    try:  # the scenario is checked whole against the project before anything commits
+        scenario = sc.load_scenario(args.scenario)
+        client = _client(args)
+    except LoomError as exc:
+        if args.junit:
+            _write_junit(args, args.scenario, [], exc)
+        raise
+    with client:
+        runner = sc.Runner(scenario, client, author=args.author, start=args.start)
+        try:
+            runner.prepare()
+        except LoomError as exc:
+            if args.junit:
+                _write_junit(args, scenario, [], exc)
+            raise
+        if not args.json and args.start != "head":
+            where = "the defaults" if args.start == "defaults" else f"revision {args.start}"
+            _show.console.print(f"↺ reverted to {where} as revision {runner.reverted}" if runner.reverted else
+                                f"↺ revision {runner.started_at} already has the free inputs of {where}")
+        results = []
+        for i in range(1, len(scenario.steps) + 1):
+            r = runner.step(i)
+            if r.exception is not None:
+                hint, _ = explain(r.exception, args)
+                r.error = f"{r.error}; {hint}" if hint else r.error
+            results.append(r)
+            if args.json:
+                continue
+            if r.passed:  # one line a step, however long: people grep it, and copy the log paths in it
+                _show.console.print(f"✓ step {i}: {r.step.name} — {r.checked} expectations hold (revision {r.revision})",
+                                    soft_wrap=True, markup=False)
+            else:
+                problems = ([r.error] if r.error else []) + r.failures
+                _show.console.print(f"✗ step {i}: {r.step.name} — " + "; ".join(problems), soft_wrap=True,
+                                    markup=False)
     passed = sum(r.passed for r in results)
     failed = len(results) - passed
+    if args.junit:
+        _write_junit(args, scenario, results)
     if args.json:
-        _show.print_json({"passed": passed, "failed": failed, "steps": [
-            {"name": r.step.name, "passed": r.passed, "revision": r.revision, "failures": r.failures,
-             "error": r.error} for r in results]})
+        _show.print_json({"passed": passed, "failed": failed, "started_at": runner.started_at,
+                          "reverted": runner.reverted, "steps": [
+                              {"name": r.step.name, "passed": r.passed, "revision": r.revision,
+                               "failures": r.failures, "error": r.error} for r in results]})
     else:
         _show.console.print(f"{passed} passed, {failed} failed")
     return 0 if failed == 0 else 1
+
+
+def typed_units(revision) -> dict[str, str]:  # noqa: ANN001
+    """{path: the unit its value was typed in} of a revision's change set, where the journal recorded one.
+
+    The journal stores a change set after conversion into each parameter's unit;
+    a Revision that also carries ``typed_units`` (the engine recording what was
+    typed) lets `loom log` show the value as it was given: "pipe.static_head=20 ft".
+    """
+    return dict(getattr(revision, "typed_units", None) or {})
+
+
+def set_text(path: str, value: Any, unit: str, typed: str = "") -> str:
+    """One entry of a change set as `loom log` shows it: in the unit typed if known, else the parameter's."""
+    from loom.units import UnitError, conversion, format_unit
+
+    if typed and format_unit(typed) != format_unit(unit) and isinstance(value, (int, float)) \
+            and not isinstance(value, bool):
+        try:
+            return f"{path}={float(conversion(unit, typed).apply(float(value))):g} {typed}"
+        except UnitError:
+            pass
+    return f"{path}={describe_value(value, unit)}"
 
 
 def cmd_log(args) -> int:  # noqa: ANN001
@@ -247,16 +354,24 @@ def cmd_log(args) -> int:  # noqa: ANN001
 
     with _client(args) as client:
         revisions = client.log(limit=args.limit, include_changes=args.changes)
+        info = client.describe()
     if args.json:
         _show.print_json([{"revision": r.revision, "commit_time": r.commit_time.isoformat() + "Z",
                            "author": r.author, "message": r.message, "change_set": r.change_set,
+                           **({"typed_units": typed_units(r)} if typed_units(r) else {}),
                            "change_count": r.change_count, "timings": r.timings,
                            **({"changes": [{"path": c.path, "old": c.old, "new": c.new, "unit": c.unit}
                                            for c in r.changes]} if args.changes else {})} for r in revisions])
         return 0
+
+    def unit(path: str) -> str:
+        spec = info.find(path)
+        return spec.unit if spec is not None else ""
+
     _show.table("journal", ["revision", "committed (UTC)", "author", "message", "set", "changed", "slowest model"],
                 [[r.revision, r.commit_time.strftime("%Y-%m-%d %H:%M:%S"), r.author, r.message,
-                  ", ".join(f"{p}={describe_value(v)}" for p, v in r.change_set.items()), r.change_count,
+                  ", ".join(set_text(p, v, unit(p), typed_units(r).get(p, "")) for p, v in r.change_set.items()),
+                  r.change_count,
                   (lambda t: f"{t[0]} {t[1] * 1000:.0f} ms")(max(r.timings.items(), key=lambda kv: kv[1]))
                   if r.timings else ""] for r in revisions])
     return 0
@@ -313,6 +428,7 @@ def cmd_export(args) -> int:  # noqa: ANN001
     specs = {f"{m}.{p.name}": p for m, i in info.models.items() for p in i.parameters}
     text = sc.export(revisions, specs, project=info.project_file)
     if args.output:
+        Path(args.output).parent.mkdir(parents=True, exist_ok=True)
         Path(args.output).write_text(text)
         _show.err_console.print(f"wrote {len(revisions)} revisions as a scenario to {args.output}")
     else:
@@ -320,22 +436,66 @@ def cmd_export(args) -> int:  # noqa: ANN001
     return 0
 
 
+#: What `loom graph` writes, chosen by the output's suffix.
+GRAPH_FORMATS = ("png", "svg", "pdf")
+
+
+def project_interfaces(project) -> dict[str, Any]:  # noqa: ANN001
+    """Every model's interface without a running project: hosted models (``run:``) instantiated in this
+    process, as the model host would; served models (``address:``) asked over gRPC, as the solver would."""
+    from loom.client import GrpcModelClient
+    from loom.services.model_host import instantiate
+
+    interfaces: dict[str, Any] = {}
+    for name, decl in project.models.items():
+        if decl.run:
+            interfaces[name] = instantiate(decl.run, dict(decl.options or {})).interface
+            continue
+        client = GrpcModelClient(decl.address, name=name)
+        try:
+            interfaces[name] = client.describe(timeout=10.0)
+        finally:
+            client.close()
+    return interfaces
+
+
+def draw_graph(graph, output: Path, *, title: str) -> None:  # noqa: ANN001
+    """``graph`` (a ModelGraph) drawn to ``output`` in the format of its suffix."""
+    import inspect
+
+    fmt = output.suffix.lower().lstrip(".")
+    if fmt not in GRAPH_FORMATS:
+        raise UsageError(f"{output}: the format is chosen by the suffix: .png, .svg or .pdf")
+    output.parent.mkdir(parents=True, exist_ok=True)
+    if "format" in inspect.signature(graph.draw).parameters:
+        graph.draw(output, title=title, format=fmt)
+    elif fmt == "png":
+        graph.draw(output, title=title)
+    else:  # until loom.graph passes the format on to matplotlib instead of always writing PNG
+        raise UsageError(f"{output}: this version of loom.graph draws PNG only")
+
+
 def cmd_graph(args) -> int:  # noqa: ANN001
     from loom.project import bind, load_project
     from . import _show
 
-    if args.project:
+    output = Path(args.output)
+    if output.suffix.lower().lstrip(".") not in GRAPH_FORMATS:  # before any model is loaded
+        raise UsageError(f"{output}: the format is chosen by the suffix: .png, .svg or .pdf")
+    if args.project:  # nothing need run: the file's models are loaded here
         project = load_project(Path(args.project))
-        with _client(args) as client:
-            interfaces = client.describe().models
+        interfaces = project_interfaces(project)
     else:
         with _client(args) as client:
             info = client.describe()
         project, interfaces = load_project(info.project_file), info.models
     bound = bind(project, interfaces)
-    Path(args.output).parent.mkdir(parents=True, exist_ok=True)
-    bound.graph.draw(Path(args.output), title=project.name)
-    _show.console.print(f"wrote the graph of {len(interfaces)} models to {args.output}")
+    draw_graph(bound.graph, output, title=project.name)
+    if args.json:
+        _show.print_json({"output": str(output), "format": output.suffix.lower().lstrip("."),
+                          "models": list(interfaces), "project": str(project.path)})
+    else:
+        _show.console.print(f"wrote the graph of {len(interfaces)} models to {output}")
     return 0
 
 
@@ -353,14 +513,36 @@ class _Version(argparse.Action):
         parser.exit()
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are JSON too when the command line asks for --json."""
+
+    #: Set by main() from the command line, before parsing.
+    json_errors = False
+
+    def error(self, message: str):  # noqa: ANN201
+        if _Parser.json_errors:
+            _print_error_json("INVALID_ARGUMENT", "USAGE", f"{self.prog}: {message}", {})
+            self.exit(2)
+        super().error(message)
+
+
+class _Command(_Parser):
+    """A subcommand's parser: every command takes --json (shown where the output has a JSON form)."""
+
+    def __init__(self, *args: Any, **kw: Any) -> None:
+        kw.setdefault("conflict_handler", "resolve")  # a command's own --json replaces this hidden one
+        super().__init__(*args, **kw)
+        self.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="loom", description="Wire engineering models together.",
-                                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n")[1])
+    parser = _Parser(prog="loom", description="Wire engineering models together.",
+                     formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n")[1])
     parser.add_argument("--version", action=_Version, help="the version of Loom and its distribution, then exit")
     parser.add_argument("--run-dir", default="", help="where `loom up` keeps its run file (env LOOM_RUN_DIR; .loom)")
     parser.add_argument("--solver", default="", help="the solver's host:port (env LOOM_SOLVER; default: the running "
                                                      "project's)")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Command)
 
     def add(name: str, func, help: str, *, reads: bool = False) -> argparse.ArgumentParser:  # noqa: ANN001
         p = sub.add_parser(name, help=help, description=help)
@@ -390,8 +572,12 @@ def _parser() -> argparse.ArgumentParser:
     p = add("run", cmd_run, "run a scenario file against the running project", reads=True)
     p.add_argument("scenario")
     p.add_argument("--author", default="scenario")
+    p.add_argument("--from", dest="start", type=_start, default="head", metavar="defaults|head|N",
+                   help="revert every free input to the defaults or revision N first, as one revision (default: "
+                        "run on the head as it is)")
+    p.add_argument("--junit", default="", metavar="FILE", help="also write the results as JUnit XML, for CI")
     p = add("log", cmd_log, "the journal, newest first", reads=True)
-    p.add_argument("--limit", type=int, default=0)
+    p.add_argument("--limit", type=_count, default=0, help="the newest N revisions (default: all)")
     p.add_argument("--changes", action="store_true", help="with every changed value")
     p = add("diff", cmd_diff, "values that differ between two revisions", reads=True)
     p.add_argument("from_revision", type=int)
@@ -406,9 +592,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--author", default="replay")
     p = add("export", cmd_export, "the journal as a scenario (YAML)")
     p.add_argument("-o", "--output", default="")
-    p = add("graph", cmd_graph, "a PNG picture of the models and their connections")
-    p.add_argument("-o", "--output", default="graph.png")
-    p.add_argument("--project", default="", help="a project file (default: the running project's)")
+    p = add("graph", cmd_graph, "a picture of the models and their connections (PNG, SVG or PDF by the suffix)")
+    p.add_argument("-o", "--output", default="graph.png", help="the picture: .png, .svg or .pdf")
+    p.add_argument("--project", default="", help="a project file, drawn with nothing running: its hosted models are "
+                                                 "loaded in this process (default: the running project)")
     from ._modbus import register as register_modbus
 
     register_modbus(sub)  # loom modbus serve | poll MAP
@@ -421,25 +608,69 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _print_error_json(code: str, reason: str, message: str, metadata: dict[str, str]) -> None:
+    sys.stderr.write(json.dumps({"error": {"code": code, "reason": reason, "message": message,
+                                           "metadata": metadata}}, ensure_ascii=False) + "\n")
+
+
+def error_code(exc: LoomError) -> str:
+    """The canonical (gRPC) code name of ``exc``, as the solver would send it."""
+    from loom._status import code_of
+
+    if exc.reason in _CLI_CODES:
+        return _CLI_CODES[exc.reason]
+    if type(exc) is LoomError and exc.reason != LoomError.reason:
+        # An error that came back over the wire as a plain LoomError keeps its reason (PROJECT_INVALID...).
+        kinds, found = [LoomError], None
+        while kinds and found is None:
+            kind = kinds.pop()
+            found = kind if kind.reason == exc.reason else None
+            kinds.extend(kind.__subclasses__())
+        if found is not None:
+            return code_of(found.__new__(found)).name
+    return code_of(exc).name
+
+
+def _report(args, exc: LoomError) -> None:  # noqa: ANN001
+    """``exc`` on stderr as one line (JSON with --json), with what to do about it."""
+    from ._up import explain
+
+    hint, extra = explain(exc, args)
+    message = f"{exc.message}; {hint}" if hint else exc.message
+    if getattr(args, "json", False):
+        _print_error_json(error_code(exc), exc.reason, message, {**exc.metadata, **extra})
+    else:
+        print(f"loom {args.command}: {message}", file=sys.stderr)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    _Parser.json_errors = "--json" in argv
     parser = _parser()
     args = parser.parse_args(argv)
+    as_json = getattr(args, "json", False)
     try:
         return int(args.func(args) or 0)
     except LoomError as exc:
-        print(f"loom {args.command}: {exc.message}", file=sys.stderr)
+        _report(args, exc)
         return 1
     except KeyboardInterrupt:
         after = "; the solver may still commit what it was sent (see `loom log`)" if args.command == "set" else ""
-        print(f"loom {args.command}: interrupted{after}", file=sys.stderr)
+        if as_json:
+            _print_error_json("CANCELLED", "INTERRUPTED", f"interrupted{after}", {})
+        else:
+            print(f"loom {args.command}: interrupted{after}", file=sys.stderr)
         return 130
     except BrokenPipeError:
         return 0
     except Exception as exc:  # a bug: still one line, unless LOOM_DEBUG asks for the traceback
         if os.environ.get("LOOM_DEBUG"):
             raise
-        print(f"loom {args.command}: unexpected {type(exc).__name__}: {exc} (LOOM_DEBUG=1 shows the traceback)",
-              file=sys.stderr)
+        message = f"unexpected {type(exc).__name__}: {exc} (LOOM_DEBUG=1 shows the traceback)"
+        if as_json:
+            _print_error_json("INTERNAL", "UNEXPECTED_ERROR", message, {"exception": type(exc).__name__})
+        else:
+            print(f"loom {args.command}: {message}", file=sys.stderr)
         return 1
 
 

@@ -60,6 +60,7 @@ def changes_table(changes, title: str = "what changed") -> None:  # noqa: ANN001
 
 
 def event_line(event: Event) -> str:
+    """One line for a live event; "" for one not worth a line."""
     if isinstance(event, ModelStarted):
         it = f" (iteration {event.iteration})" if event.iteration else ""
         return f"  ▶ {event.model}{it}"
@@ -72,6 +73,8 @@ def event_line(event: Event) -> str:
         return (f"  ↻ loop {' ⇄ '.join(event.models)} iteration {event.iteration}: residual {event.residual:.3e}"
                 f" (relaxation {event.relaxation:.3f})")
     if isinstance(event, Committed):
+        if not event.changes and not event.dry_run:
+            return ""  # nothing was committed: the engine answers a change set that changes nothing with the head
         what = "dry run against revision" if event.dry_run else "committed revision"
         return f"  ● {what} {event.revision} in {event.seconds * 1000:.1f} ms, {len(event.changes)} values changed"
     if isinstance(event, Failed):

@@ -14,7 +14,7 @@ from typing import Any
 import grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from loom._exceptions import LoomError
+from loom._exceptions import LoomError, ModelError, ModelTimeout
 from loom.project import load_project
 from loom.services.launcher import RUN_FILE
 from loom.services.supervisor import alive, terminate
@@ -22,6 +22,18 @@ from loom.services.supervisor import alive, terminate
 #: Seconds `loom up` waits for the whole project to come up.
 UP_TIMEOUT = 300.0
 DOWN_TIMEOUT = 30.0
+
+
+class NotRunning(LoomError):
+    """No project is running in the run folder, and no solver address was given."""
+
+    reason = "PROJECT_NOT_RUNNING"
+
+
+class AlreadyRunning(LoomError):
+    """A project is already running in the run folder."""
+
+    reason = "PROJECT_ALREADY_RUNNING"
 
 
 def run_dir(args) -> Path:  # noqa: ANN001
@@ -43,8 +55,8 @@ def solver_address(args) -> str:  # noqa: ANN001
         return os.environ["LOOM_SOLVER"]
     data = read_run_file(run_dir(args))
     if data is None or not data.get("solver") or not alive(int(data.get("launcher_pid", 0))):
-        raise LoomError(f"no project is running in {run_dir(args)}/ (start one with `loom up PROJECT`, or pass "
-                        f"--solver host:port)")
+        raise NotRunning(f"no project is running in {run_dir(args)}/ (start one with `loom up PROJECT`, or pass "
+                         f"--solver host:port)")
     return data["solver"]
 
 
@@ -52,8 +64,8 @@ def up(args) -> dict[str, Any]:  # noqa: ANN001
     directory = run_dir(args)
     existing = read_run_file(directory)
     if existing and alive(int(existing.get("launcher_pid", 0))):
-        raise LoomError(f"a project is already running in {directory}/ ({existing['project']}); "
-                        f"`loom down` first")
+        raise AlreadyRunning(f"a project is already running in {directory}/ ({existing['project']}); "
+                             f"`loom down` first")
     project = load_project(args.project)  # every check of the file, before any process starts
     directory.mkdir(parents=True, exist_ok=True)
     for marker in ("ready", "failed"):
@@ -130,3 +142,73 @@ def status(args) -> dict[str, Any]:  # noqa: ANN001
                          "process": "remote", "health": health(address), "restarts": 0})
     return {"running": True, "run_dir": str(directory), "project": data["project"], "name": data["name"],
             "solver": data["solver"], "launcher_pid": data["launcher_pid"], "services": services}
+
+
+# -- what to do about an error ----------------------------------------------------
+#: How much of the end of a model's log is searched for the error it logged with its traceback.
+LOG_TAIL_BYTES = 1 << 20
+
+
+def explain(exc: LoomError, args) -> tuple[str, dict[str, str]]:  # noqa: ANN001
+    """What to do about ``exc``: (a clause for the end of its message, metadata saying the same); ("", {}) if none.
+
+    A model that timed out: the setting to raise, and its value now.  A model that
+    raised (reason MODEL_FAILED) in a process `loom up` runs: the log with its traceback.
+    ``args`` has ``run_dir`` and ``solver`` as the command line gives them.
+    """
+    model = exc.metadata.get("model", "")
+    # "service" is what a deadline of the caller's own is blamed on (no model named it): not the solver's setting.
+    if exc.reason == ModelTimeout.reason and model and model != "service":
+        seconds = model_timeout(args)
+        now = f" (now {seconds:g} s)" if seconds is not None else ""
+        return (f"raise solver.model_timeout in the project file{now}",
+                {"setting": "solver.model_timeout", **({"model_timeout": f"{seconds:g} s"} if seconds is not None
+                                                       else {})})
+    if exc.reason == ModelError.reason and model:
+        log = traceback_log(run_dir(args), model, exc.message)
+        if log:
+            return f"traceback in {log}", {"log": log}
+    return "", {}
+
+
+def model_timeout(args) -> float | None:  # noqa: ANN001
+    """Seconds the running solver gives a model evaluation (its settings, else the project file); None if unknown."""
+    from loom.client import SolverClient
+
+    try:
+        with SolverClient(solver_address(args), timeout=5.0) as client:
+            return client.describe().settings.model_timeout.ToNanoseconds() / 1e9
+    except LoomError:
+        pass
+    data = read_run_file(run_dir(args))
+    try:
+        return load_project(data["project"]).settings.model_timeout if data else None
+    except (LoomError, KeyError):
+        return None
+
+
+def traceback_log(directory: Path, model: str, message: str) -> str:
+    """The log of the process of ``model`` (one of its replicas: glass, glass~2...) that logged ``message``; "".
+
+    Only a log that holds the error is named: a model that failed elsewhere (a
+    connection of its outputs, a host `loom up` does not run) has no traceback here.
+    """
+    data = read_run_file(directory)
+    if not data:
+        return ""
+    needle = message.removeprefix(f"{model}: ").encode()
+    found: list[tuple[float, str]] = []
+    for child in data.get("children", []):
+        if child.get("model") != model or not child.get("log"):
+            continue
+        log = Path(child["log"])
+        if not log.exists():  # written relative to where `loom up` ran: try the run folder as this command sees it
+            log = directory / "logs" / log.name
+        try:
+            with open(log, "rb") as f:
+                f.seek(max(0, log.stat().st_size - LOG_TAIL_BYTES))
+                if needle in f.read():
+                    found.append((log.stat().st_mtime, str(log)))
+        except OSError:
+            continue
+    return max(found)[1] if found else ""

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from ._exceptions import LoomError
+from ._exceptions import LoomError, NotFoundError
 from .journal import Journal
 from .values import describe, same
 
@@ -50,7 +50,7 @@ def _check_start(path: Path, start: dict[str, Any], client, info) -> None:  # no
 def replay_journal(path: Path, client, *, author: str = "replay", progress: bool = False) -> dict[str, Any]:  # noqa: ANN001
     """Propagate every change set of the journal at ``path`` through ``client`` (a SolverClient)."""
     if not path.exists():
-        raise LoomError(f"{path}: no such journal")
+        raise NotFoundError(f"{path}: no such journal")
     journal = Journal(path)
     try:
         records = list(reversed(journal.revisions(include_changes=True)))

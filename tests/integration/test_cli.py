@@ -189,3 +189,192 @@ def _reflection_v1_services(address: str) -> list[str]:
                                      response_deserializer=reflection_pb2.ServerReflectionResponse.FromString)
         replies = list(call(iter([reflection_pb2.ServerReflectionRequest(list_services="")]), timeout=10))
     return [s.name for s in replies[0].list_services_response.service]
+
+
+# -- what a newcomer trips on --------------------------------------------------------------------------------------
+def test_a_model_timeout_names_the_setting_to_raise_and_its_value(up):
+    run = up(PROJECTS / "timeout.yaml")
+    proc = run.loom("set", "slow.seconds=2")
+    assert proc.returncode == 1 and proc.stderr.strip() == (
+        "loom set: slow: did not answer in time (Deadline Exceeded); raise solver.model_timeout in the project file "
+        "(now 0.5 s)")
+    error = json.loads(run.loom("set", "slow.seconds=2", "--json").stderr)["error"]
+    assert (error["code"], error["reason"]) == ("DEADLINE_EXCEEDED", "MODEL_TIMEOUT")
+    assert error["metadata"] == {"model": "slow", "setting": "solver.model_timeout", "model_timeout": "0.5 s"}
+    assert run.client.head() == 1
+
+
+def test_a_model_that_raised_names_the_log_that_holds_its_traceback(up):
+    run = up(PROJECTS / "concurrent.yaml")
+    log = run.run_dir / "logs" / "d.log"
+    proc = run.loom("set", "a.x=-1")
+    assert proc.returncode == 1 and proc.stderr.strip() == (
+        f"loom set: d: evaluate() raised ZeroDivisionError: negative x; traceback in {log}")
+    text = log.read_text()
+    assert "Traceback (most recent call last)" in text and "ZeroDivisionError: negative x" in text
+    error = json.loads(run.loom("set", "a.x=-1", "--json").stderr)["error"]
+    assert error == {"code": "INTERNAL", "reason": "MODEL_FAILED",
+                     "message": f"d: evaluate() raised ZeroDivisionError: negative x; traceback in {log}",
+                     "metadata": {"model": "d", "log": str(log)}}
+    # a model that says it cannot compute (AnalysisError) logs no traceback: nothing to point at
+    assert run.loom("set", "a.x=60").stderr.strip() == "loom set: d: x = 480 is beyond what this model can compute"
+    assert run.client.head() == 1
+
+
+def test_a_loop_that_does_not_converge_names_the_settings(up):
+    run = up(PROJECTS / "diverging.yaml")
+    proc = run.loom("set", "grow.gain=1.5")
+    assert proc.returncode == 1 and proc.stderr.strip() == (
+        "loom set: loop grow -> echo: did not converge in 60 iterations (residual 0.333, tolerance 1e-09); "
+        "raise solver.max_iterations or set solver.aitken: true in the project file")
+
+
+def test_with_json_every_command_s_error_is_one_json_line_on_stderr(up, tmp_path):
+    run = up(EXAMPLES / "pump" / "project.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("steps:\n  - set:\n      pump.head: 3 m\n")
+    cases = [
+        (["describe", "valve"], "NOT_FOUND", "NOT_FOUND", "valve: no such model (the project has pump, pipe)"),
+        (["get", "valve.x"], "NOT_FOUND", "NOT_FOUND", "valve.x: no model named 'valve' (the project has pipe, pump)"),
+        (["set", "pump.shutoff_head=-3"], "INVALID_ARGUMENT", "INVALID_VALUES",
+         "pump.shutoff_head: -3 m is below the minimum 0 m"),
+        (["set", "pump.shutoff_head=45", "--base", "7"], "ABORTED", "STALE_BASE_REVISION",
+         "base revision 7 is stale: the head is revision 1"),
+        (["set", "pump.head"], "INVALID_ARGUMENT", "USAGE", "'pump.head': expected model.parameter=value"),
+        (["run", str(bad)], "INVALID_ARGUMENT", "PROJECT_INVALID",
+         f"{bad}:3: pump.head: is an output of pump; only free inputs can be set"),
+        (["diff", "1", "9"], "NOT_FOUND", "NOT_FOUND", "revision 9: no such revision (the head is 1)"),
+        (["revert", "9"], "NOT_FOUND", "NOT_FOUND", "revision 9: no such revision (the head is 1)"),
+        (["replay", str(tmp_path / "missing.sqlite3")], "NOT_FOUND", "NOT_FOUND",
+         f"{tmp_path / 'missing.sqlite3'}: no such journal"),
+        (["graph", "-o", str(tmp_path / "g.gif")], "INVALID_ARGUMENT", "USAGE",
+         f"{tmp_path / 'g.gif'}: the format is chosen by the suffix: .png, .svg or .pdf"),
+        (["up", str(EXAMPLES / "pump" / "project.yaml")], "FAILED_PRECONDITION", "PROJECT_ALREADY_RUNNING",
+         f"a project is already running in {run.run_dir}/ ({EXAMPLES / 'pump' / 'project.yaml'}); `loom down` first"),
+    ]
+    for argv, code, reason, message in cases:
+        proc = run.loom(*argv, "--json")
+        assert proc.returncode == 1 and proc.stdout == "", (argv, proc.stdout)
+        assert len(proc.stderr.splitlines()) == 1, proc.stderr
+        error = json.loads(proc.stderr)["error"]
+        assert (error["code"], error["reason"], error["message"]) == (code, reason, message), argv
+        assert isinstance(error["metadata"], dict)
+    for argv in (["diff", "one"], ["log", "--limit", "-1"]):  # usage errors: exit code 2, JSON all the same
+        usage = run.loom(*argv, "--json")
+        assert usage.returncode == 2 and json.loads(usage.stderr)["error"]["reason"] == "USAGE", usage.stderr
+    assert run.client.head() == 1
+
+
+def test_an_unknown_unit_is_named(up):
+    run = up(EXAMPLES / "pump" / "project.yaml")
+    proc = run.loom("set", "pump.shutoff_head=3 mmm")
+    assert proc.returncode == 1 and proc.stderr.strip() == "loom set: pump.shutoff_head: unknown unit 'mmm'"
+
+
+def test_a_set_that_changes_nothing_says_so_and_commits_nothing(up):
+    run = up(EXAMPLES / "pump" / "project.yaml")
+    proc = run.loom("set", "pump.shutoff_head=40 m", "pipe.static_head=5", check=True)
+    assert proc.stdout.strip() == "nothing changed: revision 1 already has these values"
+    result = json.loads(run.loom("set", "pump.shutoff_head=4000 cm", "--json", check=True).stdout)
+    assert (result["revision"], result["changed"], result["changes"]) == (1, False, [])
+    changed = json.loads(run.loom("set", "pump.shutoff_head=41", "--json", check=True).stdout)
+    assert (changed["revision"], changed["changed"]) == (2, True)
+    assert [r["revision"] for r in json.loads(run.loom("log", "--json", check=True).stdout)] == [2, 1]
+
+
+def test_a_scenario_from_the_defaults_repeats_and_writes_junit(up, tmp_path):
+    import xml.etree.ElementTree as ET
+
+    run = up(EXAMPLES / "pump" / "project.yaml")
+    ok = str(HERE / "scenarios" / "pump_ok.yaml")
+    run.loom("set", "pump.shutoff_head=45 m", check=True)
+    assert run.loom("run", ok).returncode == 1  # from the head as it is, the baseline no longer holds
+    head = run.client.head()
+    first = run.loom("run", ok, "--from", "defaults", check=True).stdout.strip().splitlines()
+    assert first[0] == f"↺ reverted to the defaults as revision {head + 1}"
+    assert first[-1] == "2 passed, 0 failed"
+    junit = tmp_path / "ci" / "loom.xml"
+    again = run.loom("run", ok, "--from", "defaults", "--junit", str(junit), check=True).stdout.strip().splitlines()
+    assert again[0] == f"↺ reverted to the defaults as revision {head + 3}" and again[-1] == "2 passed, 0 failed"
+    root = ET.parse(junit).getroot()
+    assert (root.tag, root.get("tests"), root.get("failures"), root.get("errors")) == ("testsuites", "2", "0", "0")
+    assert [c.get("name") for c in root.iter("testcase")] == ["step 1: baseline operating point",
+                                                              "step 2: a stronger pump"]
+    one = run.loom("run", ok, "--from", str(head + 1), check=True).stdout.strip().splitlines()  # the defaults, again
+    assert one[0] == f"↺ reverted to revision {head + 1} as revision {head + 5}"
+    failing = run.loom("run", str(HERE / "scenarios" / "pump_fail.yaml"), "--from", "defaults", "--junit", str(junit))
+    assert failing.returncode == 1
+    root = ET.parse(junit).getroot()
+    (failure,) = root.iter("failure")
+    assert failure.get("message") == "pump.head: expected increased from 24.4408 m vs got 18.8863 m"
+    assert failure.text.splitlines()[1] == "pipe.flow: expected < 1 m**3/h vs got 33.3302 m**3/h"
+
+
+def test_a_scenario_that_does_not_fit_the_project_commits_nothing(up, tmp_path):
+    import xml.etree.ElementTree as ET
+
+    run = up(EXAMPLES / "pump" / "project.yaml")
+    run.loom("set", "pump.shutoff_head=45 m", check=True)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("steps:\n  - name: fine\n    set:\n      pump.shutoff_head: 30 m\n"
+                   "  - name: not fine\n    set:\n      pipe.static_head: 2 kg\n"
+                   "    expect:\n      pipe.flow: {gt: 3 bar}\n      pump.heed: {increased: true}\n")
+    junit = tmp_path / "junit.xml"
+    proc = run.loom("run", str(bad), "--from", "defaults", "--junit", str(junit))
+    assert proc.returncode == 1 and proc.stderr.strip() == (
+        f"loom run: {bad}:7: pipe.static_head: cannot convert kg ([mass]) to m ([length]); "
+        f"{bad}:9: pipe.flow: cannot convert bar ([mass] / [length] / [time] ** 2) to m**3/h ([length] ** 3 / [time]); "
+        f"{bad}:10: pump.heed: model pump has no parameter 'heed' (did you mean head?)")
+    assert run.client.head() == 2  # neither the revert nor step 1
+    (error,) = ET.parse(junit).getroot().iter("error")
+    assert error.get("type") == "PROJECT_INVALID" and error.get("message") == proc.stderr.strip().removeprefix(
+        "loom run: ")
+
+
+def test_an_exported_journal_compares_arrays_and_blobs(up, tmp_path):
+    first = up(PROJECTS / "shapes.yaml", name="first")
+    first.loom("set", "profile.width=2 m", "profile.steps=6", check=True)
+    first.loom("set", "profile.width=250 cm", check=True)
+    exported = tmp_path / "recorded.yaml"
+    first.loom("export", "-o", str(exported), check=True)
+    text = exported.read_text()
+    assert "not compared" not in text and "sha256:" in text
+    assert "approx: [[0.0, 0.0], [0.5, 0.025], [1.0, 0.1], [1.5, 0.225], [2.0, 0.4], [2.5, 0.625]]" in text
+    second = up(PROJECTS / "shapes.yaml", name="second")
+    proc = second.loom("run", str(exported))
+    assert proc.returncode == 0, proc.stdout
+    assert proc.stdout.strip().splitlines()[-1] == "3 passed, 0 failed"
+    tampered = tmp_path / "tampered.yaml"
+    tampered.write_text(text.replace("[2.5, 0.625]", "[2.5, 0.626]"))
+    proc = second.loom("run", str(tampered), "--from", "defaults")
+    assert proc.returncode == 1
+    assert ("✗ step 3: revision 3: change (cli) — profile.points: expected array 6x2 m ± 1e-7% vs got array 6x2 m "
+            "(element [5, 1] is 0.625 m, expected 0.626 m)") in proc.stdout
+
+
+def test_graph_of_a_project_file_needs_nothing_running(tmp_path):
+    out = tmp_path / "door-graph" / "pump.png"
+    proc = loom(tmp_path / ".loom", "graph", "--project", str(EXAMPLES / "pump" / "project.yaml"), "-o", str(out))
+    assert proc.returncode == 0, proc.stderr
+    with Image.open(out) as image:
+        assert image.format == "PNG"
+    assert not (tmp_path / ".loom").exists()
+
+
+def _draws_formats() -> bool:
+    import inspect
+
+    from loom.graph import ModelGraph
+
+    return "format" in inspect.signature(ModelGraph.draw).parameters
+
+
+@pytest.mark.xfail(not _draws_formats(), strict=True,
+                   reason="loom.graph.ModelGraph.draw always writes PNG until it takes format= (see the report)")
+def test_graph_writes_svg_by_its_suffix(up, tmp_path):
+    import xml.etree.ElementTree as ET
+
+    run = up(EXAMPLES / "sellar" / "project.yaml")
+    out = tmp_path / "graph.svg"
+    run.loom("graph", "-o", str(out), check=True)
+    assert ET.parse(out).getroot().tag == "{http://www.w3.org/2000/svg}svg"
