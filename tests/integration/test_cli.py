@@ -221,6 +221,23 @@ def test_a_model_that_raised_names_the_log_that_holds_its_traceback(up):
     assert run.client.head() == 1
 
 
+def test_a_scenario_step_whose_model_raised_names_the_log_too(up, tmp_path):
+    run = up(PROJECTS / "concurrent.yaml")
+    log = run.run_dir / "logs" / "d.log"
+    boom = "steps:\n  - name: negative\n    set:\n      a.x: -1\n    expect:\n      d.y: {gt: 0 m}\n"
+    scenario = tmp_path / "boom.yaml"
+    scenario.write_text(boom)
+    proc = run.loom("run", str(scenario))
+    assert proc.returncode == 1
+    assert proc.stdout.splitlines()[0] == (
+        f"✗ step 1: negative — d: evaluate() raised ZeroDivisionError: negative x; traceback in {log}")
+    suite = _suite(tmp_path, {"boom.yaml": boom})
+    tests = _pytest(run.run_dir, suite, "--loom-from", "head")
+    assert tests.returncode == 1
+    assert (f"scenarios/boom.yaml:2: the step failed: d: evaluate() raised ZeroDivisionError: negative x; "
+            f"traceback in {log}") in tests.stdout, tests.stdout
+
+
 def test_a_loop_that_does_not_converge_names_the_settings(up):
     run = up(PROJECTS / "diverging.yaml")
     proc = run.loom("set", "grow.gain=1.5")
@@ -378,3 +395,61 @@ def test_graph_writes_svg_by_its_suffix(up, tmp_path):
     out = tmp_path / "graph.svg"
     run.loom("graph", "-o", str(out), check=True)
     assert ET.parse(out).getroot().tag == "{http://www.w3.org/2000/svg}svg"
+
+
+# -- scenarios inside a user's own test suite: the pytest plugin ---------------------------------------------------
+def _suite(tmp_path, files: dict[str, str]):  # noqa: ANN202
+    suite = tmp_path / "suite"
+    (suite / "scenarios").mkdir(parents=True)
+    for name, text in files.items():
+        (suite / "scenarios" / name).write_text(text)
+    return suite
+
+
+def _pytest(run_dir, suite, *args: str) -> subprocess.CompletedProcess[str]:
+    import sys
+
+    from .conftest import cli_env
+
+    return subprocess.run([sys.executable, "-m", "pytest", "-v", "-p", "no:cacheprovider", *args],
+                          capture_output=True, text=True, env=cli_env(run_dir), cwd=suite, timeout=300)
+
+
+def test_the_pytest_plugin_runs_each_step_as_a_test_item(up, tmp_path):
+    import xml.etree.ElementTree as ET
+
+    run = up(EXAMPLES / "pump" / "project.yaml")
+    run.loom("set", "pump.shutoff_head=45 m", check=True)  # the plugin starts every file from the defaults
+    suite = _suite(tmp_path, {"pump_ok.yaml": (HERE / "scenarios" / "pump_ok.yaml").read_text(),
+                              "pump_fail.yaml": (HERE / "scenarios" / "pump_fail.yaml").read_text()})
+    (suite / "notes.yaml").write_text("not: a scenario\n")  # outside scenarios/: not collected
+    proc = _pytest(tmp_path / "elsewhere", suite, "--loom-solver", run.solver, "--junitxml", "junit.xml")
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    out = proc.stdout
+    for item, outcome in [("pump_fail.yaml::step 1: a weaker pump", "FAILED"),
+                          ("pump_fail.yaml::step 2: back to normal", "PASSED"),
+                          ("pump_ok.yaml::step 1: baseline operating point", "PASSED"),
+                          ("pump_ok.yaml::step 2: a stronger pump", "PASSED")]:
+        assert f"scenarios/{item} {outcome}" in out, out
+    assert "scenarios/pump_fail.yaml:6: pump.head: expected increased from 24.4408 m vs got 18.8863 m" in out
+    assert "scenarios/pump_fail.yaml:7: pipe.flow: expected < 1 m**3/h vs got 33.3302 m**3/h" in out
+    assert "1 failed, 3 passed" in out
+    cases = {c.get("name"): c for c in ET.parse(suite / "junit.xml").getroot().iter("testcase")}
+    assert cases["step 1: a weaker pump"].find("failure") is not None
+    assert cases["step 2: a stronger pump"].find("failure") is None
+
+
+def test_the_pytest_plugin_finds_the_running_project_and_refuses_a_bad_scenario(up, tmp_path):
+    run = up(EXAMPLES / "pump" / "project.yaml")
+    suite = _suite(tmp_path, {"pump_ok.yaml": (HERE / "scenarios" / "pump_ok.yaml").read_text(),
+                              "bad.yaml": "steps:\n  - name: one\n    set:\n      pump.shutoff_head: 30 m\n"
+                                          "  - name: two\n    expect:\n      pump.heed: {gt: 1 m}\n"})
+    head = run.client.head()
+    proc = _pytest(run.run_dir, suite, "--loom-from", "head")  # the run folder of `loom up`, through LOOM_RUN_DIR
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "scenarios/pump_ok.yaml::step 1: baseline operating point PASSED" in proc.stdout
+    assert "scenarios/bad.yaml::step 1: one FAILED" in proc.stdout and "scenarios/bad.yaml::step 2: two FAILED" in \
+        proc.stdout
+    assert (f"step 1: one (scenarios/bad.yaml:2) did not run: {suite / 'scenarios' / 'bad.yaml'}:7: pump.heed: "
+            "model pump has no parameter 'heed' (did you mean head?)") in proc.stdout
+    assert run.client.head() == head + 1  # pump_ok's step 2 committed; nothing of bad.yaml did
