@@ -215,6 +215,7 @@ def cmd_set(args) -> int:  # noqa: ANN001
     changes = _parse_assignments(args.assignments)
     if not changes:
         raise UsageError("nothing to set: give model.parameter=value")
+
     def on_event(event) -> None:  # noqa: ANN001
         line = _show.event_line(event)
         if line:
@@ -459,13 +460,19 @@ def project_interfaces(project) -> dict[str, Any]:  # noqa: ANN001
     return interfaces
 
 
+def graph_format(output: Path) -> str:
+    """png, svg or pdf, by the suffix of ``output``; UsageError for any other."""
+    fmt = output.suffix.lower().lstrip(".")
+    if fmt not in GRAPH_FORMATS:
+        raise UsageError(f"{output}: the format is chosen by the suffix: .png, .svg or .pdf")
+    return fmt
+
+
 def draw_graph(graph, output: Path, *, title: str) -> None:  # noqa: ANN001
     """``graph`` (a ModelGraph) drawn to ``output`` in the format of its suffix."""
     import inspect
 
-    fmt = output.suffix.lower().lstrip(".")
-    if fmt not in GRAPH_FORMATS:
-        raise UsageError(f"{output}: the format is chosen by the suffix: .png, .svg or .pdf")
+    fmt = graph_format(output)
     output.parent.mkdir(parents=True, exist_ok=True)
     if "format" in inspect.signature(graph.draw).parameters:
         graph.draw(output, title=title, format=fmt)
@@ -480,8 +487,7 @@ def cmd_graph(args) -> int:  # noqa: ANN001
     from . import _show
 
     output = Path(args.output)
-    if output.suffix.lower().lstrip(".") not in GRAPH_FORMATS:  # before any model is loaded
-        raise UsageError(f"{output}: the format is chosen by the suffix: .png, .svg or .pdf")
+    fmt = graph_format(output)  # before any model is loaded
     if args.project:  # nothing need run: the file's models are loaded here
         project = load_project(Path(args.project))
         interfaces = project_interfaces(project)
@@ -492,7 +498,7 @@ def cmd_graph(args) -> int:  # noqa: ANN001
     bound = bind(project, interfaces)
     draw_graph(bound.graph, output, title=project.name)
     if args.json:
-        _show.print_json({"output": str(output), "format": output.suffix.lower().lstrip("."),
+        _show.print_json({"output": str(output), "format": fmt,
                           "models": list(interfaces), "project": str(project.path)})
     else:
         _show.console.print(f"wrote the graph of {len(interfaces)} models to {output}")
