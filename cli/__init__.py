@@ -327,27 +327,10 @@ def cmd_run(args) -> int:  # noqa: ANN001
     return 0 if failed == 0 else 1
 
 
-def typed_units(revision) -> dict[str, str]:  # noqa: ANN001
-    """{path: the unit its value was typed in} of a revision's change set, where the journal recorded one.
-
-    The journal stores a change set after conversion into each parameter's unit;
-    a Revision that also carries ``typed_units`` (the engine recording what was
-    typed) lets `loom log` show the value as it was given: "pipe.static_head=20 ft".
-    """
-    return dict(getattr(revision, "typed_units", None) or {})
-
-
 def set_text(path: str, value: Any, unit: str, typed: str = "") -> str:
-    """One entry of a change set as `loom log` shows it: in the unit typed if known, else the parameter's."""
-    from loom.units import UnitError, conversion, format_unit
-
-    if typed and format_unit(typed) != format_unit(unit) and isinstance(value, (int, float)) \
-            and not isinstance(value, bool):
-        try:
-            return f"{path}={float(conversion(unit, typed).apply(float(value))):g} {typed}"
-        except UnitError:
-            pass
-    return f"{path}={describe_value(value, unit)}"
+    """One entry of a change set as `loom log` shows it: as its author typed it when that was in another unit
+    ("pipe.static_head=20 ft"), else in the parameter's unit."""
+    return f"{path}={typed}" if typed else f"{path}={describe_value(value, unit)}"
 
 
 def cmd_log(args) -> int:  # noqa: ANN001
@@ -359,7 +342,7 @@ def cmd_log(args) -> int:  # noqa: ANN001
     if args.json:
         _show.print_json([{"revision": r.revision, "commit_time": r.commit_time.isoformat() + "Z",
                            "author": r.author, "message": r.message, "change_set": r.change_set,
-                           **({"typed_units": typed_units(r)} if typed_units(r) else {}),
+                           **({"typed": r.typed} if r.typed else {}),
                            "change_count": r.change_count, "timings": r.timings,
                            **({"changes": [{"path": c.path, "old": c.old, "new": c.new, "unit": c.unit}
                                            for c in r.changes]} if args.changes else {})} for r in revisions])
@@ -371,7 +354,7 @@ def cmd_log(args) -> int:  # noqa: ANN001
 
     _show.table("journal", ["revision", "committed (UTC)", "author", "message", "set", "changed", "slowest model"],
                 [[r.revision, r.commit_time.strftime("%Y-%m-%d %H:%M:%S"), r.author, r.message,
-                  ", ".join(set_text(p, v, unit(p), typed_units(r).get(p, "")) for p, v in r.change_set.items()),
+                  ", ".join(set_text(p, v, unit(p), r.typed.get(p, "")) for p, v in r.change_set.items()),
                   r.change_count,
                   (lambda t: f"{t[0]} {t[1] * 1000:.0f} ms")(max(r.timings.items(), key=lambda kv: kv[1]))
                   if r.timings else ""] for r in revisions])
@@ -470,16 +453,9 @@ def graph_format(output: Path) -> str:
 
 def draw_graph(graph, output: Path, *, title: str) -> None:  # noqa: ANN001
     """``graph`` (a ModelGraph) drawn to ``output`` in the format of its suffix."""
-    import inspect
-
     fmt = graph_format(output)
     output.parent.mkdir(parents=True, exist_ok=True)
-    if "format" in inspect.signature(graph.draw).parameters:
-        graph.draw(output, title=title, format=fmt)
-    elif fmt == "png":
-        graph.draw(output, title=title)
-    else:  # until loom.graph passes the format on to matplotlib instead of always writing PNG
-        raise UsageError(f"{output}: this version of loom.graph draws PNG only")
+    graph.draw(output, title=title, format=fmt)
 
 
 def cmd_graph(args) -> int:  # noqa: ANN001

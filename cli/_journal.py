@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from loom._exceptions import JournalError, LoomError
+from loom._exceptions import LoomError, NotFoundError
 
 
 def register(subparsers: Any) -> None:
@@ -64,7 +64,7 @@ def _journal_path(args: argparse.Namespace) -> Path:
             raise LoomError(f"no project is running in {run_dir(args)}/; name the journal file")
         path = Path(data["state_dir"]) / "journal.sqlite3"
     if not path.is_file():
-        raise JournalError(f"{path}: no such journal")
+        raise NotFoundError(f"{path}: no such journal")
     return path
 
 

@@ -46,7 +46,14 @@ def code_of(exc: E.LoomError) -> grpc.StatusCode:
     for cls, code in _CODES:
         if isinstance(exc, cls):
             return code
+    by_reason = _BY_REASON.get(exc.reason)  # a plain LoomError that came back over the wire keeps its reason
+    if by_reason is not None:
+        return code_of_class(by_reason)
     return grpc.StatusCode.INTERNAL  # a LoomError of no finer kind: a failure of Loom itself
+
+
+def code_of_class(cls: type[E.LoomError]) -> grpc.StatusCode:
+    return next(code for c, code in _CODES if issubclass(cls, c))
 
 
 def status_proto(exc: E.LoomError) -> status_pb2.Status:

@@ -144,14 +144,14 @@ class ModelGraph:
         return stages
 
     # -- picture ---------------------------------------------------------------------------------------------------
-    def draw(self, path: Path | str, *, title: str = "") -> None:
-        """Write a PNG of the models and their connections, loops highlighted.
+    def draw(self, path: Path | str, *, title: str = "", format: str = "png") -> None:
+        """Write a picture (``format``: png, svg or pdf) of the models and their connections, loops highlighted.
 
         Models flow left to right in dependency order, a loop's models stacked in
         one column inside a shaded frame; each arrow is labelled with its
         connections, "target param ← source param" (ƒ(...) for an expression).
         """
-        _Drawing(self, title).save(path)
+        _Drawing(self, title).save(path, format=format)
 
     def _edge_label(self, pairs: list[tuple[str, str]]) -> str:
         """One line per target: "pane_mass ← mass", or "pane_mass ← ƒ(mass, width)" for an expression."""
@@ -205,7 +205,7 @@ class _Drawing:
                 self.position[name] = (col * self.column, top - row * self.ROW)
                 self.slot[name] = (col, row)
 
-    def save(self, path: Path | str) -> None:
+    def save(self, path: Path | str, *, format: str = "png") -> None:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
         from matplotlib.lines import Line2D
@@ -237,7 +237,7 @@ class _Drawing:
         if self.title:
             ax.text((x0 + x1) / 2, y1 - 0.35, self.title, ha="center", va="top", fontsize=13, fontweight="bold",
                     color=self.TEXT)
-        fig.savefig(path, format="png", bbox_inches="tight", pad_inches=0.15, facecolor="white")
+        fig.savefig(path, format=format, bbox_inches="tight", pad_inches=0.15, facecolor="white")
 
     def draw_loops(self) -> None:
         from matplotlib.patches import FancyBboxPatch

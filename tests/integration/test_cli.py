@@ -378,16 +378,6 @@ def test_graph_of_a_project_file_needs_nothing_running(tmp_path):
     assert not (tmp_path / ".loom").exists()
 
 
-def _draws_formats() -> bool:
-    import inspect
-
-    from loom.graph import ModelGraph
-
-    return "format" in inspect.signature(ModelGraph.draw).parameters
-
-
-@pytest.mark.xfail(not _draws_formats(), strict=True,
-                   reason="loom.graph.ModelGraph.draw always writes PNG until it takes format= (see the report)")
 def test_graph_writes_svg_by_its_suffix(up, tmp_path):
     import xml.etree.ElementTree as ET
 

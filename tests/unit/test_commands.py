@@ -3,7 +3,6 @@ of a failed model, `loom log`'s units, `loom graph` from a project file alone.""
 
 from __future__ import annotations
 
-import inspect
 import json
 import os
 import time
@@ -12,11 +11,10 @@ from pathlib import Path
 import pytest
 
 from loom import LoomError, ModelError, ModelTimeout, ProjectError, ValidationError
-from loom.cli import error_code, main, set_text, typed_units
+from loom.cli import error_code, main, set_text
 from loom.cli._show import event_line
 from loom.cli._up import explain, traceback_log
 from loom.events import Committed
-from loom.graph import ModelGraph
 from loom.units import UnitError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -136,24 +134,13 @@ def test_a_commit_of_nothing_has_no_event_line():
         "  ● dry run against revision 6 in 0.1 ms, 0 values changed")
 
 
-def test_log_shows_a_set_value_in_the_unit_it_was_typed_in_when_the_journal_has_it():
-    from datetime import datetime
-
-    from loom.client import Revision
-
-    plain = Revision(2, datetime(2026, 12, 12), "cli", "", {"pipe.static_head": 6.096}, [], {}, 5)
-    assert typed_units(plain) == {}
-    assert set_text("pipe.static_head", 6.096, "m", typed_units(plain).get("pipe.static_head", "")) == \
-        "pipe.static_head=6.096 m"
-    typed = type("TypedRevision", (), {"typed_units": {"pipe.static_head": "ft"}})()  # what the engine would add
-    assert set_text("pipe.static_head", 6.096, "m", typed_units(typed)["pipe.static_head"]) == "pipe.static_head=20 ft"
-    assert set_text("glass.thickness", 0.0045, "m", "mm") == "glass.thickness=4.5 mm"
-    assert set_text("glass.thickness", 0.0045, "m", "m") == "glass.thickness=0.0045 m"
+def test_log_shows_a_set_value_as_it_was_typed_when_that_was_in_another_unit():
+    assert set_text("pipe.static_head", 6.096, "m") == "pipe.static_head=6.096 m"
+    assert set_text("pipe.static_head", 6.096, "m", "20 ft") == "pipe.static_head=20 ft"
     assert set_text("cost.regulator", "dual-rail", "", "") == "cost.regulator=dual-rail"
 
 
 # -- loom graph from a project file, nothing running ---------------------------------------------------------------
-DRAWS_FORMATS = "format" in inspect.signature(ModelGraph.draw).parameters
 
 
 def test_graph_of_a_project_file_with_nothing_running(tmp_path: Path, nothing_running: Path, capsys):
@@ -167,8 +154,6 @@ def test_graph_of_a_project_file_with_nothing_running(tmp_path: Path, nothing_ru
     assert not nothing_running.exists()  # no project was started for it
 
 
-@pytest.mark.xfail(not DRAWS_FORMATS, strict=True,
-                   reason="loom.graph.ModelGraph.draw always writes PNG until it takes format= (see the report)")
 @pytest.mark.parametrize(("suffix", "magic"), [(".svg", b"<svg"), (".pdf", b"%PDF")])
 def test_graph_writes_the_format_of_its_suffix(tmp_path: Path, nothing_running: Path, suffix: str, magic: bytes):
     out = tmp_path / f"pump{suffix}"
