@@ -49,7 +49,7 @@ import yaml
 from ._exceptions import LoomError, ProjectError
 from ._yaml import hint as _hint
 from ._yaml import line as _line
-from .paths import split_path
+from .paths import is_path, split_path
 from .types import Blob, ParameterSpec, ValueType
 from .units import UnitError, conversion, format_unit, parse_quantity
 from .values import accepts, check_value, describe, kind_word, normalize, same, type_of
@@ -191,8 +191,7 @@ def _step(file: str, index: int, node: yaml.Node) -> Step:
 
 
 def _check_path(file: str, node: yaml.Node) -> None:
-    model, dot, param = str(node.value).partition(".")
-    if not dot or not model.isidentifier() or not param.isidentifier():
+    if not is_path(str(node.value)):
         raise ProjectError(file, _line(node), f"{node.value!r} is not a model.parameter path")
 
 
