@@ -122,8 +122,8 @@ def _exception(code: grpc.StatusCode, message: str, info: error_details_pb2.Erro
     if cls is None:
         if code == grpc.StatusCode.UNAVAILABLE:
             return E.ModelUnavailable(who or "service", f"unreachable ({message})")
-        if code == grpc.StatusCode.DEADLINE_EXCEEDED:
-            return E.ModelTimeout(who or "service", f"did not answer in time ({message})")
+        if code == grpc.StatusCode.DEADLINE_EXCEEDED:  # gRPC's own words for it vary with timing: leave them out
+            return E.ModelTimeout(who or "service", "did not answer in time")
         if code == grpc.StatusCode.NOT_FOUND:
             return E.NotFoundError(message)
         if code == grpc.StatusCode.ABORTED:

@@ -51,6 +51,8 @@ CHANNEL_OPTIONS = [
     # No transparent retries: a failed model call fails its propagation whole (or goes to the next replica),
     # and the retry machinery costs every call a little.
     ("grpc.enable_retries", 0),
+    # Each channel its own connection: a fresh channel must not inherit the backoff of another's.
+    ("grpc.use_local_subchannel_pool", 1),
 ]
 
 
@@ -69,13 +71,44 @@ class GrpcModelClient(ModelClient):
         self._channel = channel(address)
         self._stub = model_pb2_grpc.ModelServiceStub(self._channel)
         self._interface: Interface | None = None
+        self._watchers: list[grpc.Channel] = []
+        #: Channels replaced by fresh ones, kept open until replaced once more: calls may still run on them.
+        self._retired: list[grpc.Channel] = []
+        self._renew_lock = threading.Lock()
+
+    def _call(self, method: str, request, timeout: float | None):  # noqa: ANN001, ANN202
+        """``method`` on the host; a call that finds it unreachable is tried once more on a fresh channel.
+
+        A host the launcher restarted serves again within a second or two, but a channel
+        that failed to reach it meanwhile waits out its reconnection backoff first; a fresh
+        channel connects at once.  Models are stateless, so the second call is safe; a host
+        that is really down fails it as fast as the first.
+        """
+        stub = self._stub
+        try:
+            return getattr(stub, method)(request, timeout=timeout)
+        except grpc.RpcError as exc:
+            if exc.code() != grpc.StatusCode.UNAVAILABLE:  # type: ignore[attr-defined]
+                raise to_exception(exc, model=self.name) from exc
+        stub = self._renew(stub)
+        try:
+            return getattr(stub, method)(request, timeout=timeout)
+        except grpc.RpcError as exc:
+            raise to_exception(exc, model=self.name) from exc
+
+    def _renew(self, failed) -> model_pb2_grpc.ModelServiceStub:  # noqa: ANN001
+        with self._renew_lock:
+            if self._stub is failed:  # the first caller to find it unreachable renews it for the others
+                for old in self._retired:
+                    old.close()
+                self._retired = [self._channel]
+                self._channel = channel(self.address)
+                self._stub = model_pb2_grpc.ModelServiceStub(self._channel)
+            return self._stub
 
     def describe(self, *, timeout: float | None = 10.0) -> Interface:
         if self._interface is None:
-            try:
-                resp = self._stub.DescribeModel(model_pb2.DescribeModelRequest(), timeout=timeout)
-            except grpc.RpcError as exc:
-                raise to_exception(exc, model=self.name) from exc
+            resp = self._call("DescribeModel", model_pb2.DescribeModelRequest(), timeout)
             self._interface = codec.interface_from_proto(resp.interface, who=self.name)
         return self._interface
 
@@ -89,15 +122,19 @@ class GrpcModelClient(ModelClient):
 
         A host that went away and came back may be another version of the model:
         the solver then asks for its interface again and re-solves if it changed.
-        The channel is told to reconnect as soon as it is lost, so this happens
-        when the host is back, not at the next propagation.
+        A channel of its own watches the host and reconnects as soon as it is lost,
+        so this happens when the host is back, not at the next propagation; the
+        calls' channel is left alone, so its reconnection backoff never delays a call
+        to a host that is back.
         """
+        watcher = channel(self.address)
+        self._watchers.append(watcher)
         ready = {"once": False, "lost": False}
         lost_states = (grpc.ChannelConnectivity.IDLE, grpc.ChannelConnectivity.TRANSIENT_FAILURE)
 
         def reconnect() -> None:
             try:
-                grpc.channel_ready_future(self._channel).result()
+                grpc.channel_ready_future(watcher).result()
             except (grpc.FutureCancelledError, ValueError):  # the channel was closed
                 pass
 
@@ -112,19 +149,17 @@ class GrpcModelClient(ModelClient):
                 ready["lost"] = True
                 threading.Thread(target=reconnect, name=f"loom-reconnect-{self.name}", daemon=True).start()
 
-        self._channel.subscribe(on_state, try_to_connect=True)
+        watcher.subscribe(on_state, try_to_connect=True)
 
     def evaluate(self, inputs, *, timeout=None, outputs=()):  # noqa: ANN001
         interface = self.describe()
         request = model_pb2.EvaluateModelRequest(inputs=codec.encode_values(interface, inputs),
                                                  outputs=list(outputs))
-        try:
-            resp = self._stub.EvaluateModel(request, timeout=timeout)
-        except grpc.RpcError as exc:
-            raise to_exception(exc, model=self.name) from exc
-        return codec.decode_values(resp.outputs)
+        return codec.decode_values(self._call("EvaluateModel", request, timeout).outputs)
 
     def close(self) -> None:
+        for watcher in [*self._watchers, *self._retired]:
+            watcher.close()
         self._channel.close()
 
 

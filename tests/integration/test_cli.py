@@ -196,7 +196,7 @@ def test_a_model_timeout_names_the_setting_to_raise_and_its_value(up):
     run = up(PROJECTS / "timeout.yaml")
     proc = run.loom("set", "slow.seconds=2")
     assert proc.returncode == 1 and proc.stderr.strip() == (
-        "loom set: slow: did not answer in time (Deadline Exceeded); raise solver.model_timeout in the project file "
+        "loom set: slow: did not answer in time; raise solver.model_timeout in the project file "
         "(now 0.5 s)")
     error = json.loads(run.loom("set", "slow.seconds=2", "--json").stderr)["error"]
     assert (error["code"], error["reason"]) == ("DEADLINE_EXCEEDED", "MODEL_TIMEOUT")
