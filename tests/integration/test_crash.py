@@ -89,3 +89,36 @@ def test_the_solver_killed_mid_stream_restarts_with_every_acknowledged_revision(
         assert run.client.get(["pump.shutoff_head"], revision=revision)["pump.shutoff_head"] == value
     head_values = run.client.get()
     assert head_values["pump.shutoff_head"] == acked[-1][1]
+
+
+def test_a_host_back_on_its_port_is_reached_by_the_very_next_call(tmp_path):
+    """A call that found the host down leaves its channel in reconnection backoff; the next call must not wait it out."""
+    import sys
+
+    from loom.client import GrpcModelClient
+    from loom.services import supervisor
+
+    from .conftest import HERE
+
+    def start(port: int) -> tuple[supervisor.Process, int]:
+        process = supervisor.start("echo", [sys.executable, "-m", "loom.services.model_host", "--model",
+                                            "testmodels:Echo", "--name", "echo"], port=port,
+                                   port_file=tmp_path / "echo.port", log=tmp_path / "echo.log",
+                                   env={**os.environ, "PYTHONPATH": str(HERE)})
+        return process, process.wait_serving(60)
+
+    first, port = start(0)
+    client = GrpcModelClient(f"127.0.0.1:{port}", name="echo")
+    try:
+        assert client.evaluate({"x": 1.0}) == {"y": 1.0}
+        os.kill(first.pid, signal.SIGKILL)
+        first.proc.wait()
+        with pytest.raises(ModelUnavailable, match=r"^echo: unreachable"):
+            client.evaluate({"x": 2.0})
+        second, _ = start(port)
+        try:
+            assert client.evaluate({"x": 3.0}) == {"y": 3.0}
+        finally:
+            second.stop()
+    finally:
+        client.close()
