@@ -696,7 +696,8 @@ def export(revisions: Sequence, specs: Mapping[str, ParameterSpec], *, project: 
                 expect[c.path] = _yaml_value(c.new)
         step: dict[str, Any] = {"name": f"revision {r.revision}: {r.message or 'change'} ({r.author})"}
         if r.change_set:
-            step["set"] = {p: _yaml_value(v) for p, v in r.change_set.items()}
+            typed = getattr(r, "typed", None) or {}  # as its author typed it, when that was in another unit
+            step["set"] = {p: typed.get(p) or _yaml_value(v) for p, v in r.change_set.items()}
         if expect:
             step["expect"] = expect
         steps.append(step)

@@ -310,3 +310,16 @@ def test_junit_xml_has_a_case_per_step_with_failures_and_errors(tmp_path: Path):
     (case,) = root.iter("testcase")
     assert case.get("name") == "scenario check" and root.get("errors") == "1"
     assert case.find("error").get("message") == bad.message and case.find("error").get("type") == "PROJECT_INVALID"
+
+
+def test_an_exported_step_sets_a_value_as_its_author_typed_it(tmp_path: Path):
+    from datetime import datetime
+
+    from loom.client import Revision, ValueChange
+
+    revisions = [Revision(2, datetime(2026, 12, 12), "alice", "", {"glass.height": 0.6096, "form.scale": 1.4},
+                          [ValueChange("glass.height", 0.45, 0.6096, "m")], {}, 1, typed={"glass.height": "2 ft"})]
+    specs = {"form.scale": ParameterSpec("scale", ValueType.REAL, Causality.INPUT, default=1.0),
+             "glass.height": ParameterSpec("height", ValueType.REAL, Causality.INPUT, unit="m", default=0.45)}
+    step = load_scenario(scenario(tmp_path, export(revisions, specs))).steps[0]
+    assert step.changes == {"glass.height": "2 ft", "form.scale": 1.4}
