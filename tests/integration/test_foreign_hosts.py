@@ -16,11 +16,12 @@ import re
 import shutil
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+from loom.services import supervisor
 
 from .conftest import HERE
 
@@ -47,15 +48,6 @@ def host_command(kind: str, mode: str, port_file: Path) -> list[str]:
     return [sys.executable, str(HOSTS / "bare_host.py"), "--mode", mode, "--port-file", str(port_file)]
 
 
-def _wait_for(port_file: Path, proc: subprocess.Popen, log: Path) -> int:
-    deadline = time.monotonic() + 30
-    while not port_file.exists():
-        assert proc.poll() is None, f"the host exited with {proc.returncode}:\n{log.read_text()}"
-        assert time.monotonic() < deadline, f"the host did not bind within 30 s:\n{log.read_text()}"
-        time.sleep(0.05)
-    return int(port_file.read_text())
-
-
 @pytest.fixture
 def host(tmp_path: Path) -> Iterator:
     """``host(kind, mode)`` starts a foreign host and returns its address; every host stops at teardown."""
@@ -66,7 +58,7 @@ def host(tmp_path: Path) -> Iterator:
         with log.open("w") as out:
             proc = subprocess.Popen(host_command(kind, mode, port_file), stdout=out, stderr=subprocess.STDOUT)
         procs.append(proc)
-        return f"127.0.0.1:{_wait_for(port_file, proc, log)}"
+        return f"127.0.0.1:{supervisor.Process(f'the {kind} host', proc, port_file, log).wait_serving(30)}"
 
     yield start
     for proc in procs:

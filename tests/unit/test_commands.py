@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import time
 from pathlib import Path
 
 import pytest
@@ -109,9 +108,9 @@ def test_a_model_that_raised_names_the_log_of_the_replica_that_holds_the_traceba
     assert traceback_log(nothing_running, "glass", message) == str(logs / "glass~2.log")
     hint, meta = explain(ModelError("glass", message), _args(nothing_running))
     assert hint == f"traceback in {logs / 'glass~2.log'}" and meta == {"log": str(logs / "glass~2.log")}
-    time.sleep(0.01)
     (logs / "glass.log").write_text(f"ERROR glass: {message}\nTraceback (most recent call last):\n")
-    os.utime(logs / "glass.log")
+    newer = (logs / "glass~2.log").stat().st_mtime + 10  # set, not waited for: the mtime clock may be coarse
+    os.utime(logs / "glass.log", (newer, newer))
     assert traceback_log(nothing_running, "glass", message) == str(logs / "glass.log")  # the newest of the two
     # a failure no log holds (a connection of the model's outputs), or of a model `loom up` does not run: no hint
     assert explain(ModelError("glass", "glass: connection to cost.x (line 9) failed: division by zero"),
