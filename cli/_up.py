@@ -174,10 +174,11 @@ def explain(exc: LoomError, args) -> tuple[str, dict[str, str]]:  # noqa: ANN001
 def model_timeout(args) -> float | None:  # noqa: ANN001
     """Seconds the running solver gives a model evaluation (its settings, else the project file); None if unknown."""
     from loom.client import SolverClient
+    from loom.codec import seconds
 
     try:
         with SolverClient(solver_address(args), timeout=5.0) as client:
-            return client.describe().settings.model_timeout.ToNanoseconds() / 1e9
+            return seconds(client.describe().settings.model_timeout)
     except LoomError:
         pass
     data = read_run_file(run_dir(args))

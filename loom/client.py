@@ -300,7 +300,7 @@ def event_from_proto(event: solver_pb2.PropagateResponse) -> Event:
         return ModelStarted(event.model_started.model, event.model_started.iteration)
     if kind == "model_finished":
         e = event.model_finished
-        return ModelFinished(e.model, e.duration.ToNanoseconds() / 1e9, e.iteration,
+        return ModelFinished(e.model, codec.seconds(e.duration), e.iteration,
                              tuple((p.path, from_proto(p.value), p.unit) for p in e.changed_outputs))
     if kind == "loop_iteration":
         e = event.loop_iteration
@@ -308,7 +308,7 @@ def event_from_proto(event: solver_pb2.PropagateResponse) -> Event:
     if kind == "committed":
         e = event.committed
         return Committed(e.revision, e.dry_run, tuple(_change_from_proto(c) for c in e.changes),
-                         e.duration.ToNanoseconds() / 1e9, tuple(e.evaluated_models))
+                         codec.seconds(e.duration), tuple(e.evaluated_models))
     return Failed(from_status(event.failed))
 
 
@@ -317,7 +317,7 @@ def _revision_from_proto(r: solver_pb2.RevisionInfo) -> Revision:
         revision=r.revision, commit_time=r.commit_time.ToDatetime(), author=r.author, message=r.message,
         change_set={c.path: from_proto(c.value) for c in r.change_set},
         changes=[_change_from_proto(c) for c in r.changes],
-        timings={t.model: t.duration.ToNanoseconds() / 1e9 for t in r.timings}, change_count=r.change_count,
+        timings={t.model: codec.seconds(t.duration) for t in r.timings}, change_count=r.change_count,
         models={m.model: (m.version, m.fingerprint) for m in r.models}, typed=dict(r.typed_changes),
     )
 

@@ -13,6 +13,8 @@ from typing import Any
 import numpy as np
 
 from ._exceptions import DeclarationError
+from google.protobuf import duration_pb2
+
 from .types import Blob, Causality, Interface, ParameterSpec, ValueType
 from .v1 import parameter_pb2 as pb
 
@@ -69,6 +71,18 @@ def kind_of(value: pb.Value) -> ValueType | None:
     """The ValueType a wire value carries."""
     kind = value.WhichOneof("kind")
     return _TYPE_OF_KIND.get(kind) if kind else None
+
+
+def duration(seconds: float) -> duration_pb2.Duration:
+    """A ``google.protobuf.Duration`` of ``seconds``, to the nanosecond."""
+    d = duration_pb2.Duration()
+    d.FromNanoseconds(round(seconds * 1e9))
+    return d
+
+
+def seconds(d: duration_pb2.Duration) -> float:
+    """The seconds a ``google.protobuf.Duration`` stands for."""
+    return d.ToNanoseconds() / 1e9
 
 
 def decode_values(values: Mapping[str, pb.Value]) -> dict[str, Any]:

@@ -24,7 +24,6 @@ import grpc
 from loom import AnalysisError, Model, codec, evaluation
 from loom._exceptions import DeclarationError, LoomError, ModelError
 from loom.v1 import model_pb2, model_pb2_grpc
-from google.protobuf import duration_pb2
 
 from ._rpc import rpc
 from ._server import add_common_flags, configure_logging, create_server, env_default, serve_until_signalled
@@ -88,13 +87,8 @@ class ModelServicer(model_pb2_grpc.ModelServiceServicer):
             raise exc from exc.__cause__
         seconds = time.perf_counter() - started
         return model_pb2.EvaluateModelResponse(
-            outputs=codec.encode_values(self.model.interface, outputs), compute_duration=duration(seconds))
+            outputs=codec.encode_values(self.model.interface, outputs), compute_duration=codec.duration(seconds))
 
-
-def duration(seconds: float) -> duration_pb2.Duration:
-    d = duration_pb2.Duration()
-    d.FromNanoseconds(round(seconds * 1e9))
-    return d
 
 
 def build_server(model: Model, *, name: str = "", address: str = "127.0.0.1:0", workers: int = 16):

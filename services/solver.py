@@ -25,7 +25,6 @@ from pathlib import Path
 from typing import Any
 
 import grpc
-from google.protobuf import duration_pb2
 from grpc_health.v1 import health_pb2
 from grpc_health.v1.health import HealthServicer
 
@@ -33,7 +32,7 @@ from loom import codec
 from loom._exceptions import IncompatibleModel, LoomError, ModelTimeout, ModelUnavailable
 from loom._status import status_proto
 from loom.client import GrpcModelClient, ReplicatedModelClient
-from loom.codec import from_proto, to_proto
+from loom.codec import duration, from_proto, to_proto
 from loom.evaluation import ModelClient
 from loom.events import Change, Committed, Event, LoopIteration, ModelFinished, ModelStarted, ValueChange
 from loom.journal import Journal
@@ -69,11 +68,6 @@ def change_to_proto(change: ValueChange, type: ValueType | None = None) -> spb.V
         msg.old_value.CopyFrom(to_proto(change.old, type, blob_data=False))
     return msg
 
-
-def duration(seconds: float) -> duration_pb2.Duration:
-    d = duration_pb2.Duration()
-    d.FromNanoseconds(round(seconds * 1e9))
-    return d
 
 
 def committed_to_proto(engine: Engine, c: Committed) -> spb.PropagateResponse:
