@@ -290,11 +290,17 @@ class Engine:
 
         A mapping is {path: value in the parameter's own unit}.
         """
+        return self._validate(changes)[0]
+
+    def _validate(self, changes: Iterable[Change] | Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, str]]:
+        """:meth:`validate`'s values, and each scalar entry given in another unit than its parameter's as its
+        author wrote it ("45 ft"), for the journal."""
         if isinstance(changes, Mapping):
             changes = [Change(p, v) for p, v in changes.items()]
         unknown: list[str] = []
         problems: list[str] = []
         result: dict[str, Any] = {}
+        typed: dict[str, str] = {}
         seen: set[str] = set()
         for change in changes:
             path = change.path
@@ -316,7 +322,7 @@ class Engine:
                 problems.append(f"{path}: is driven by the connection from {', '.join(src.sources)} "
                                 f"(line {src.line}); set a free input instead")
                 continue
-            problem, value = self._convert(path, spec, change)
+            problem, value, as_typed = self._convert(path, spec, change)
             if problem:
                 problems.append(problem)
                 continue
@@ -325,17 +331,20 @@ class Engine:
                 problems.extend(bad)
                 continue
             result[path] = value
+            if as_typed:
+                typed[path] = as_typed
         if unknown:
             raise NotFoundError("; ".join(unknown + problems), metadata={
                 f"problem_{i}": p for i, p in enumerate(unknown + problems)})
         if problems:
             raise ValidationError(problems)
-        return result
+        return result, typed
 
     @staticmethod
-    def _convert(path: str, spec: ParameterSpec, change: Change) -> tuple[str, Any]:
+    def _convert(path: str, spec: ParameterSpec, change: Change) -> tuple[str, Any, str]:
+        """(problem, value in the parameter's unit, the entry as typed if in another unit); problem "" if none."""
         if change.value is None:
-            return f"{path}: no value given", None
+            return f"{path}: no value given", None, ""
         kind = type_of(change.value)
         if kind is ValueType.TEXT and spec.type in (ValueType.REAL, ValueType.INTEGER) and not change.unit:
             try:  # "4.5 mm" sent as text: a number with its unit
@@ -343,27 +352,30 @@ class Engine:
                 change, kind = Change(path, magnitude, unit), ValueType.REAL
             except UnitError as exc:
                 if exc.message.startswith("unknown unit"):  # "3 mmm": the number is fine, the unit is not
-                    return f"{path}: {exc.message}", None
+                    return f"{path}: {exc.message}", None, ""
         if not accepts(spec, kind):
             got = kind_word(kind) if kind is not None else type(change.value).__name__
-            return f"{path}: expected {kind_word(spec.type)}, got {got}", None
+            return f"{path}: expected {kind_word(spec.type)}, got {got}", None, ""
         numeric = {ValueType.REAL, ValueType.INTEGER}
         raw = change.value
+        as_typed = ""
         if change.unit and (spec.type in numeric or spec.type is ValueType.ARRAY):
             try:
                 raw = conversion(change.unit, spec.unit).apply(np.asarray(raw, dtype=float))
             except UnitError as exc:
-                return f"{path}: {exc.message}", None
+                return f"{path}: {exc.message}", None, ""
             if spec.type is not ValueType.ARRAY:
+                if change.unit != spec.unit:
+                    as_typed = f"{change.value:g} {change.unit}"
                 raw = float(raw)
                 if spec.type is ValueType.INTEGER and abs(raw - round(raw)) < 1e-9:
                     raw = round(raw)
         elif change.unit:
-            return f"{path}: a {spec.type.name.lower()} takes no unit, got {change.unit!r}", None
+            return f"{path}: a {spec.type.name.lower()} takes no unit, got {change.unit!r}", None, ""
         try:
-            return "", normalize(spec, raw)
+            return "", normalize(spec, raw), as_typed
         except (TypeError, ValueError) as exc:
-            return f"{path}: {exc}", None
+            return f"{path}: {exc}", None, ""
 
     # -- propagation -------------------------------------------------------------
     def propagate(self, changes: Iterable[Change] | Mapping[str, Any], *, dry_run: bool = False, base_revision: int | None = None,
@@ -372,13 +384,10 @@ class Engine:
 
         ``outputs`` (dry runs only) restricts the work to what those outputs need.
         """
-        if isinstance(changes, Mapping):
-            changes = [Change(p, v) for p, v in changes.items()]
-        changes = list(changes)
-        values = self.validate(changes)
+        values, typed = self._validate(changes)
         wanted = self.needed(outputs, dry_run=dry_run)
         return self._run(values, seeds=list(values), force=set(), dry_run=dry_run, base_revision=base_revision,
-                         author=author, message=message, emit=emit, wanted=wanted, typed=_typed(changes, self))
+                         author=author, message=message, emit=emit, wanted=wanted, typed=typed)
 
     def apply(self, values: Mapping[str, Any], *, dry_run: bool = False, base_revision: int | None = None,
               author: str = "", message: str = "", emit: Emit = _noop) -> Outcome:
@@ -627,24 +636,6 @@ def interface_changes(old: Interface, new: Interface) -> str:
     if old.version != new.version:
         return f"{old.version} → {new.version}" + (f": {detail}" if detail else "")
     return detail or "interface changed"
-
-
-def _typed(changes: list[Change], engine: Engine) -> dict[str, str]:
-    """Each scalar entry given in a unit other than its parameter's, as its author wrote it: "45 ft"."""
-    out = {}
-    for c in changes:
-        if not engine.project.has(c.path):
-            continue
-        spec = engine.spec(c.path)
-        value, unit = c.value, c.unit
-        if isinstance(value, str) and not unit and spec.type in (ValueType.REAL, ValueType.INTEGER):
-            try:  # "4.5 mm" sent as text
-                value, unit = parse_quantity(value)
-            except UnitError:
-                continue
-        if unit and unit != spec.unit and isinstance(value, (int, float)) and not isinstance(value, bool):
-            out[c.path] = f"{value:g} {unit}"
-    return out
 
 
 def _failed(exc: LoomError) -> Failed:
