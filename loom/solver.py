@@ -598,7 +598,7 @@ def explain_unbindable(journal: Journal, interfaces: Mapping[str, Interface], ad
     """``error`` (the project does not bind) as :class:`IncompatibleModel` when a model changed since the journal
     recorded it: naming the model, its address and what changed.  ``error`` itself when none did."""
     recorded = journal.models() if journal.head() else {}
-    paths = set(journal.state()) if recorded else set()
+    paths = set(journal.state(blob_data=False)) if recorded else set()  # the names only: no blob bytes
     for model, interface in interfaces.items():
         stamp = recorded.get(model)
         if stamp is None or (stamp.fingerprint == interface.fingerprint and stamp.version == interface.version):
