@@ -14,7 +14,6 @@ from loom.events import Committed, Event, Failed, LoopIteration, ModelFinished, 
 from loom.paths import split_path
 from loom.types import Blob
 from loom.units import format_unit
-from loom.codec import from_proto
 from loom.values import describe
 
 #: Width of tables when stdout is not a terminal (logs, CI, pipes): wide enough not to cut values.
@@ -80,7 +79,3 @@ def event_line(event: Event) -> str:
     if isinstance(event, Failed):
         return f"  ✗ failed: {event.error.message}"
     return f"  ? {type(event).__name__}"
-
-
-def value_of(pv) -> Any:  # noqa: ANN001
-    return from_proto(pv)

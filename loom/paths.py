@@ -43,7 +43,3 @@ def split_path(path: str) -> ParameterPath:
     """``path`` taken apart without checks: for paths Loom made itself."""
     model, _, name = path.partition(".")
     return ParameterPath(model, name)
-
-
-def join_path(model: str, name: str) -> str:
-    return f"{model}.{name}"
