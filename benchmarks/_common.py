@@ -208,10 +208,10 @@ def serve_models(port_file: str, names: Sequence[str]) -> None:
     servers = []
     lines = []
     for name in names:
-        server, port, _health = build_server(Inc(), name=name)
-        server.start()
-        servers.append(server)
-        lines.append(f"{name} {port}")
+        served = build_server(Inc(), name=name)
+        served.server.start()
+        servers.append(served.server)
+        lines.append(f"{name} {served.port}")
     stopped = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stopped.set())
     signal.signal(signal.SIGINT, lambda *_: stopped.set())

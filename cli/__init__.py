@@ -48,10 +48,9 @@ _CLI_CODES = {"USAGE": "INVALID_ARGUMENT", "PROJECT_NOT_RUNNING": "FAILED_PRECON
 
 
 def _client(args):  # noqa: ANN001, ANN202
-    from loom.client import SolverClient
-    from ._up import solver_address
+    from ._up import solver_client
 
-    return SolverClient(solver_address(args))
+    return solver_client(args)
 
 
 # -- commands ---------------------------------------------------------------------
@@ -524,6 +523,12 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--run-dir", default="", help="where `loom up` keeps its run file (env LOOM_RUN_DIR; .loom)")
     parser.add_argument("--solver", default="", help="the solver's host:port (env LOOM_SOLVER; default: the running "
                                                      "project's)")
+    tls = parser.add_argument_group("a secured project (docs/security.md)")
+    tls.add_argument("--tls-ca", default="", help="the project CA's certificate (env LOOM_TLS_CA; default: the "
+                                                  "running project's)")
+    tls.add_argument("--tls-cert", default="", help="your certificate, for mutual TLS (env LOOM_TLS_CERT)")
+    tls.add_argument("--tls-key", default="", help="its key (env LOOM_TLS_KEY)")
+    tls.add_argument("--token-file", default="", help="a file holding your token (else env LOOM_TOKEN)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Command)
 
     def add(name: str, func, help: str, *, reads: bool = False) -> argparse.ArgumentParser:  # noqa: ANN001
@@ -584,6 +589,9 @@ def _parser() -> argparse.ArgumentParser:
     from ._journal import register as register_journal
 
     register_journal(sub)  # loom resolve | journal stats | journal prune
+    from ._security import register as register_security
+
+    register_security(sub)  # loom certs init | issue | list ; loom token create | list | revoke
     from ._evolve import register as register_evolve
 
     register_evolve(sub)  # loom evolve serve | start GENES | mutate | rank | mate | undo | commit | sheet

@@ -51,8 +51,9 @@ def _run_file(args) -> dict[str, Any] | None:  # noqa: ANN001
         return None
 
 
-def evolution_address(args) -> str:  # noqa: ANN001
-    """--evolution, else LOOM_EVOLUTION, else the run file `loom evolve serve` wrote."""
+def evolution_address(args, *, with_certificate: bool = True) -> str:  # noqa: ANN001
+    """--evolution, else LOOM_EVOLUTION, else the run file `loom evolve serve` wrote (of a secured service: its
+    token port, for a caller ``with_certificate`` False)."""
 
     if getattr(args, "evolution", ""):
         return args.evolution
@@ -62,13 +63,18 @@ def evolution_address(args) -> str:  # noqa: ANN001
     if data is None or not alive(int(data.get("pid", 0))):
         raise LoomError(f"no evolution service is running in {_run_dir(args)}/ (start one with `loom evolve serve`, "
                         f"or pass --evolution host:port)")
+    if data.get("token_address") and not with_certificate:
+        return data["token_address"]
     return data["address"]
 
 
 def _client(args):  # noqa: ANN001, ANN202
     from loom.services.evolution import EvolutionClient
 
-    return EvolutionClient(evolution_address(args))
+    from ._up import credentials
+
+    creds = credentials(args)
+    return EvolutionClient(evolution_address(args, with_certificate=bool(creds and creds.cert)), credentials=creds)
 
 
 def _session_id(args, client) -> str:  # noqa: ANN001
@@ -156,19 +162,30 @@ def _emit(args, g, *, title: str = "") -> None:  # noqa: ANN001
 # -- commands -------------------------------------------------------------------------------------------------------
 def cmd_serve(args) -> int:  # noqa: ANN001
     from . import _show
-    from ._up import solver_address
+    from ._up import read_run_file, solver_address
 
     directory = _run_dir(args)
     existing = _run_file(args)
     if existing and alive(int(existing.get("pid", 0))):
         raise LoomError(f"an evolution service is already running in {directory}/ at {existing['address']}")
-    solver = solver_address(args)
+    up = read_run_file(directory) or {}
+    secured = bool(up.get("security"))
+    # a secured project's evolution service calls the solver's mutual-TLS port, with a certificate of its own
+    solver = up["solver"] if secured and not (args.solver or os.environ.get("LOOM_SOLVER")) else solver_address(args)
     state = Path(args.state_dir or directory / "evolution").resolve()
     directory.mkdir(parents=True, exist_ok=True)
     log_path = directory / "evolution.log"
-    process = supervisor.start("the evolution service", [
-        sys.executable, "-m", "loom.services.evolution", "--solver", solver, "--state-dir", str(state),
-        "--host", args.host], port=args.port, port_file=directory / "evolution.port", log=log_path, new_session=True)
+    argv = [sys.executable, "-m", "loom.services.evolution", "--solver", solver, "--state-dir", str(state),
+            "--host", args.host]
+    if secured:
+        from loom import pki
+
+        if not pki.paths(up["security"]["dir"], "evolution").cert.exists():
+            pki.issue(up["security"]["dir"], "evolution")
+        argv += ["--project", up["project"], "--token-port", "0", "--health-port", "0"]
+    port_file = directory / "evolution.port"
+    process = supervisor.start("the evolution service", argv, port=args.port, port_file=port_file, log=log_path,
+                               new_session=True)
     try:
         port = process.wait_serving(SERVE_TIMEOUT)
     except LoomError:
@@ -176,6 +193,9 @@ def cmd_serve(args) -> int:  # noqa: ANN001
         raise
     info = {"address": f"{args.host}:{port}", "pid": process.pid, "solver": solver,
             "state_dir": str(state), "log": str(log_path)}
+    if secured:
+        info["token_address"] = f"{args.host}:{supervisor.read_port(Path(f'{port_file}.token'))}"
+        info["health_port"] = supervisor.read_port(Path(f"{port_file}.health")) or 0
     (directory / RUN_FILE).write_text(json.dumps(info, indent=2) + "\n")
     if args.json:
         _show.print_json(info)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -9,15 +10,19 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from loom._exceptions import LoomError, ModelError, ModelTimeout
+from loom.credentials import Credentials
 from loom.project import load_project
 from loom.services.launcher import RUN_FILE
 from loom.services.supervisor import alive, terminate
+
+if TYPE_CHECKING:
+    from loom.client import SolverClient
 
 #: Seconds `loom up` waits for the whole project to come up.
 UP_TIMEOUT = 300.0
@@ -47,8 +52,30 @@ def read_run_file(directory: Path) -> dict[str, Any] | None:
         return None
 
 
-def solver_address(args) -> str:  # noqa: ANN001
-    """--solver, else LOOM_SOLVER, else the run file of `loom up` in the run folder."""
+def credentials(args) -> Credentials | None:  # noqa: ANN001
+    """The CLI's credentials: --tls-ca/--tls-cert/--tls-key/--token-file, else LOOM_TLS_*/LOOM_TOKEN, and the CA
+    of a secured project `loom up` runs here; None for a plaintext one."""
+    token = ""
+    if getattr(args, "token_file", ""):
+        try:
+            token = Path(args.token_file).read_text().strip()
+        except OSError as exc:
+            raise LoomError(f"--token-file {args.token_file}: {exc.strerror}") from None
+    given = Credentials.from_env(ca=getattr(args, "tls_ca", ""), cert=getattr(args, "tls_cert", ""),
+                                 key=getattr(args, "tls_key", ""), token=token)
+    if not given.ca:
+        data = read_run_file(run_dir(args)) or {}
+        if data.get("security"):
+            given = dataclasses.replace(given, ca=data["security"]["ca"])
+    return given if given.tls else None
+
+
+def solver_address(args, creds: Credentials | None = None) -> str:  # noqa: ANN001
+    """--solver, else LOOM_SOLVER, else the run file of `loom up` in the run folder.
+
+    Of a secured project's solver, the run file has two ports: mutual TLS for callers with a certificate,
+    and the token port for those with a token only.
+    """
     if getattr(args, "solver", None):
         return args.solver
     if os.environ.get("LOOM_SOLVER"):
@@ -57,7 +84,20 @@ def solver_address(args) -> str:  # noqa: ANN001
     if data is None or not data.get("solver") or not alive(int(data.get("launcher_pid", 0))):
         raise NotRunning(f"no project is running in {run_dir(args)}/ (start one with `loom up PROJECT`, or pass "
                          f"--solver host:port)")
+    security = data.get("security")
+    if security and security.get("solver_token") and not (creds is not None and creds.cert):
+        return security["solver_token"]
     return data["solver"]
+
+
+def solver_client(args, **kw: Any) -> SolverClient:  # noqa: ANN001
+    """A client of the solver the command line means, with its credentials."""
+    from loom.client import SolverClient
+
+    creds = credentials(args)
+    data = read_run_file(run_dir(args)) or {}
+    name = (data.get("security") or {}).get("solver_name", "solver")
+    return SolverClient(solver_address(args, creds), credentials=creds, server_name=name, **kw)
 
 
 def up(args) -> dict[str, Any]:  # noqa: ANN001
@@ -119,6 +159,12 @@ def health(address: str, service: str = "", timeout: float = 2.0) -> str:
     return health_pb2.HealthCheckResponse.ServingStatus.Name(resp.status)
 
 
+def _health_address(child: dict[str, Any]) -> str:
+    """Where to ask a child of `loom up` for its health: a secured one's plaintext health port, else its port."""
+    port = child.get("health_port")
+    return f"127.0.0.1:{port}" if port else child["address"]
+
+
 def status(args) -> dict[str, Any]:  # noqa: ANN001
     directory = run_dir(args)
     data = read_run_file(directory)
@@ -129,14 +175,14 @@ def status(args) -> dict[str, Any]:  # noqa: ANN001
         services.append({"name": child["name"], "kind": child["kind"], "address": child["address"],
                          "pid": child["pid"], "run": child.get("run", ""),
                          "process": "running" if alive(int(child["pid"])) else "exited",
-                         "health": health(child["address"]), "restarts": len(child.get("restarts", []))})
+                         "health": health(_health_address(child)), "restarts": len(child.get("restarts", []))})
     try:  # an evolution service `loom evolve serve` started for this project
         evo = json.loads((directory / "evolution.json").read_text())
     except (OSError, ValueError):
         evo = None
     if evo and alive(int(evo.get("pid", 0))):
         services.append({"name": "evolution", "kind": "evolution", "address": evo["address"], "pid": evo["pid"],
-                         "run": "", "process": "running", "health": health(evo["address"]), "restarts": 0})
+                         "run": "", "process": "running", "health": health(_health_address(evo)), "restarts": 0})
     for name, address in data.get("remote", {}).items():
         services.append({"name": name, "kind": "remote model", "address": address, "pid": 0, "run": "",
                          "process": "remote", "health": health(address), "restarts": 0})
@@ -173,11 +219,10 @@ def explain(exc: LoomError, args) -> tuple[str, dict[str, str]]:  # noqa: ANN001
 
 def model_timeout(args) -> float | None:  # noqa: ANN001
     """Seconds the running solver gives a model evaluation (its settings, else the project file); None if unknown."""
-    from loom.client import SolverClient
     from loom.codec import seconds
 
     try:
-        with SolverClient(solver_address(args), timeout=5.0) as client:
+        with solver_client(args, timeout=5.0) as client:
             return seconds(client.describe().settings.model_timeout)
     except LoomError:
         pass

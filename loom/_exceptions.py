@@ -11,6 +11,8 @@
     ├── DrivenValueError    a connection drives an input outside what its spec allows
     ├── JournalError        the journal cannot be used or cannot record (not a journal, disk full)
     ├── IncompatibleModel   a model came back with an interface the project cannot bind
+    ├── Unauthenticated     a call to a secured service carries no identity it can verify
+    ├── PermissionDenied    an identity may not do what it asked
     └── ModelError          a model failed while evaluating
         ├── AnalysisError       the model cannot compute for these inputs (recoverable)
         ├── InvalidReply        the model's host replied with what its interface does not declare
@@ -116,6 +118,18 @@ class IncompatibleModel(LoomError):
     def of(cls, model: str, address: str, what: str, why: str) -> IncompatibleModel:
         return cls(f"{model} at {address} changed ({what}) and the project no longer binds it: {why}",
                    metadata={"model": model, "address": address, "change": what})
+
+
+class Unauthenticated(LoomError):
+    """A call to a secured service that carries no identity it can verify (no certificate, no valid token)."""
+
+    reason = "UNAUTHENTICATED"
+
+
+class PermissionDenied(LoomError):
+    """An authenticated identity may not do what it asked; the message names the identity and what."""
+
+    reason = "PERMISSION_DENIED"
 
 
 class ModelError(LoomError):

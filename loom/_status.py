@@ -31,6 +31,8 @@ _CODES: list[tuple[type[E.LoomError], grpc.StatusCode]] = [
     (E.DrivenValueError, grpc.StatusCode.FAILED_PRECONDITION),
     (E.JournalError, grpc.StatusCode.INTERNAL),
     (E.IncompatibleModel, grpc.StatusCode.FAILED_PRECONDITION),
+    (E.Unauthenticated, grpc.StatusCode.UNAUTHENTICATED),
+    (E.PermissionDenied, grpc.StatusCode.PERMISSION_DENIED),
     (E.AnalysisError, grpc.StatusCode.FAILED_PRECONDITION),
     (E.InvalidReply, grpc.StatusCode.INTERNAL),
     (E.ModelUnavailable, grpc.StatusCode.UNAVAILABLE),

@@ -28,6 +28,7 @@ from . import codec
 from ._exceptions import LoomError, ModelTimeout, ModelUnavailable
 from ._status import from_status, to_exception
 from .codec import from_proto, to_proto
+from .credentials import Credentials
 from .evaluation import ModelClient
 from .events import Committed, Event, Failed, LoopIteration, ModelFinished, ModelStarted, ValueChange
 from .paths import split_path
@@ -56,19 +57,32 @@ CHANNEL_OPTIONS = [
 ]
 
 
-def channel(address: str) -> grpc.Channel:
-    """An insecure channel to ``address`` with Loom's message limits."""
-    return grpc.insecure_channel(address, options=CHANNEL_OPTIONS)
+def channel(address: str, credentials: Credentials | None = None, *, server_name: str = "") -> grpc.Channel:
+    """A channel to ``address`` with Loom's message limits: TLS when ``credentials`` has a CA, else plaintext.
+
+    ``server_name`` is the identity the server must prove (its certificate's name: ``solver``, a model's
+    name), whatever address it is reached at; empty: the host of ``address``.
+    """
+    if credentials is None or not credentials.tls:
+        return grpc.insecure_channel(address, options=CHANNEL_OPTIONS)
+    ca, key, cert = credentials.read()
+    creds = grpc.ssl_channel_credentials(root_certificates=ca, private_key=key, certificate_chain=cert)
+    if credentials.token:
+        creds = grpc.composite_channel_credentials(creds, grpc.access_token_call_credentials(credentials.token))
+    options = [*CHANNEL_OPTIONS, *([("grpc.ssl_target_name_override", server_name)] if server_name else [])]
+    return grpc.secure_channel(address, creds, options=options)
 
 
 # -- models ------------------------------------------------------------------------
 class GrpcModelClient(ModelClient):
     """A model service at ``address``."""
 
-    def __init__(self, address: str, *, name: str = "") -> None:
+    def __init__(self, address: str, *, name: str = "", credentials: Credentials | None = None) -> None:
         self.address = address
         self.name = name or address
-        self._channel = channel(address)
+        #: The solver's own certificate, with the project CA; the host must prove it is the model ``name``.
+        self.credentials = credentials
+        self._channel = self._connect()
         self._stub = model_pb2_grpc.ModelServiceStub(self._channel)
         self._interface: Interface | None = None
         self._watchers: list[grpc.Channel] = []
@@ -102,9 +116,12 @@ class GrpcModelClient(ModelClient):
                 for old in self._retired:
                     old.close()
                 self._retired = [self._channel]
-                self._channel = channel(self.address)
+                self._channel = self._connect()
                 self._stub = model_pb2_grpc.ModelServiceStub(self._channel)
             return self._stub
+
+    def _connect(self) -> grpc.Channel:
+        return channel(self.address, self.credentials, server_name=self.name if self.credentials else "")
 
     def describe(self, *, timeout: float | None = 10.0) -> Interface:
         if self._interface is None:
@@ -127,7 +144,7 @@ class GrpcModelClient(ModelClient):
         calls' channel is left alone, so its reconnection backoff never delays a call
         to a host that is back.
         """
-        watcher = channel(self.address)
+        watcher = self._connect()
         self._watchers.append(watcher)
         ready = {"once": False, "lost": False}
         lost_states = (grpc.ChannelConnectivity.IDLE, grpc.ChannelConnectivity.TRANSIENT_FAILURE)
@@ -170,11 +187,11 @@ class ReplicatedModelClient(ModelClient):
     to the next one; the model fails only when every replica is unreachable.
     """
 
-    def __init__(self, addresses: Sequence[str], *, name: str = "") -> None:
+    def __init__(self, addresses: Sequence[str], *, name: str = "", credentials: Credentials | None = None) -> None:
         if not addresses:
             raise ValueError("a replicated model needs at least one address")
         self.name = name or addresses[0]
-        self.replicas = [GrpcModelClient(a, name=self.name) for a in addresses]
+        self.replicas = [GrpcModelClient(a, name=self.name, credentials=credentials) for a in addresses]
         self.address = ",".join(addresses)
         self._busy = [0] * len(self.replicas)
         self._lock = threading.Lock()
@@ -325,10 +342,12 @@ def _revision_from_proto(r: solver_pb2.RevisionInfo) -> Revision:
 class SolverClient:
     """The solver of a running project at ``address``."""
 
-    def __init__(self, address: str, *, timeout: float = DEFAULT_TIMEOUT) -> None:
+    def __init__(self, address: str, *, timeout: float = DEFAULT_TIMEOUT, credentials: Credentials | None = None,
+                 server_name: str = "solver") -> None:
+        """``credentials``: the project CA and a token or certificate, for a secured project (None: plaintext)."""
         self.address = address
         self.timeout = timeout
-        self._channel = channel(address)
+        self._channel = channel(address, credentials, server_name=server_name)
         self._stub = solver_pb2_grpc.SolverServiceStub(self._channel)
         self._project: ProjectInfo | None = None
         self._lock = threading.Lock()

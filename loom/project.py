@@ -41,6 +41,7 @@ import yaml.nodes
 
 from . import expr as _expr
 from ._exceptions import ExpressionError, NotFoundError, ProjectError, ValidationError
+from .access import Security, parse_security
 from ._yaml import YamlReader, read_text
 from ._yaml import hint as _hint
 from ._yaml import line as _line
@@ -62,7 +63,7 @@ DEFAULT_MODEL_TIMEOUT = 30.0
 #: The state folder (the journal), relative to the project file.
 DEFAULT_STATE_DIR = ".loom/state"
 
-_TOP_KEYS = ("name", "models", "connections", "solver")
+_TOP_KEYS = ("name", "models", "connections", "solver", "security")
 _MODEL_KEYS = ("run", "address", "options", "replicas")
 #: Most processes `loom up` starts for one model.
 MAX_REPLICAS = 32
@@ -148,6 +149,15 @@ class Project:
     state_dir: Path
     #: The file as given to :func:`load_project`, for messages.
     file: str = ""
+    #: Who may do what (the ``security:`` section); None: an unsecured project, loopback only.
+    security: Security | None = None
+
+    @property
+    def security_dir(self) -> Path | None:
+        """The folder of the CA, certificates and tokens: ``security.dir``, else ``security/`` in the state folder."""
+        if self.security is None:
+            return None
+        return self.security.dir or self.state_dir / "security"
 
 
 # -- phase 1: load ------------------------------------------------------------------------------------------------
@@ -175,9 +185,17 @@ class _Loader(YamlReader):
         models = self.models(top["models"][1])
         connections = self.connections(top["connections"][1], models) if "connections" in top else []
         settings, state = self.solver(top["solver"][1]) if "solver" in top else (SolverSettings(), DEFAULT_STATE_DIR)
+        state_dir = (self.path.parent / state).resolve()
+        security = None
+        if "security" in top:
+            node = top["security"][1]
+            try:
+                security = parse_security(self.value(node), self.path.parent)
+            except ValueError as exc:
+                raise self.error(node, str(exc)) from None
         return Project(
             name=name, path=self.path, models=models, connections=connections, settings=settings,
-            state_dir=(self.path.parent / state).resolve(), file=self.file,
+            state_dir=state_dir, file=self.file, security=security,
         )
 
     # -- models -----------------------------------------------------------------------------------------------------

@@ -1,22 +1,44 @@
 """What every Loom server shares: a gRPC server with health and reflection,
-settings from flags or environment variables, and a graceful stop on SIGTERM.
+settings from flags or environment variables, TLS and identities, and a graceful
+stop on SIGTERM.
+
+Security.  A server given ``--tls-cert/--tls-key/--tls-ca`` (or ``LOOM_TLS_*``)
+serves mutual TLS on its port: every client presents a certificate of the
+project CA, and a :class:`~loom.services._auth.Guard` makes the certificate's
+name the caller's identity.  A server that people call (the solver, the
+evolution service) can also open a token port (``--token-port``): TLS without
+client certificates, where every call carries a bearer token instead — gRPC's
+Python server cannot ask for a client certificate without requiring one, so
+the two kinds of caller get a port each.  ``--health-port`` adds a plaintext
+port that answers only the standard health service, for probes and `loom
+status`.  Certificates are read again when their files change or on SIGHUP,
+without a restart.  Without TLS a server binds loopback only, unless
+``--insecure`` says otherwise.
 """
 
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import logging
 import os
 import signal
 import threading
 from collections.abc import Callable, Sequence
 from concurrent import futures
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection, reflection_pb2, reflection_pb2_grpc
 
+from loom._exceptions import LoomError
+from loom.access import TokenStore
 from loom.client import CHANNEL_OPTIONS
+from loom.credentials import Credentials
+
+from ._auth import Authorize, Guard
 
 #: Seconds in-flight calls get to finish after SIGTERM.
 DEFAULT_GRACE = 5.0
@@ -44,7 +66,149 @@ def add_common_flags(parser: argparse.ArgumentParser, *, default_port: int = 0,
                         help="seconds in-flight calls get on SIGTERM (env LOOM_GRACE)")
     parser.add_argument("--log-level", default=env_default("log_level", "INFO"), help="env LOOM_LOG_LEVEL")
     parser.add_argument("--port-file", default=env_default("port_file", ""),
-                        help="write the bound port to this file once serving (env LOOM_PORT_FILE)")
+                        help="write the bound port to this file once serving (env LOOM_PORT_FILE); the health "
+                             "and token ports, if any, to the same name + .health and .token")
+    tls = parser.add_argument_group("security")
+    tls.add_argument("--tls-cert", default=env_default("tls_cert", ""),
+                     help="this service's certificate, PEM (env LOOM_TLS_CERT; `loom certs issue NAME`)")
+    tls.add_argument("--tls-key", default=env_default("tls_key", ""), help="its private key, PEM (env LOOM_TLS_KEY)")
+    tls.add_argument("--tls-ca", default=env_default("tls_ca", ""),
+                     help="the project CA's certificate: mutual TLS on, clients must hold one of its certificates "
+                          "(env LOOM_TLS_CA)")
+    tls.add_argument("--insecure", action="store_true", default=env_default("insecure", "") not in ("", "0"),
+                     help="serve plaintext on a non-loopback address (env LOOM_INSECURE=1): anyone who reaches it "
+                          "may call it")
+    tls.add_argument("--health-port", type=int, default=int(env_default("health_port", "-1")),
+                     help="also answer the health service, and only it, in plaintext on this port (0: any free "
+                          "one; env LOOM_HEALTH_PORT; default none)")
+
+
+def add_token_flags(parser: argparse.ArgumentParser) -> None:
+    """--token-port and --tokens: a TLS port for people and CI, who prove who they are with a bearer token."""
+    group = parser.add_argument_group("tokens")
+    group.add_argument("--token-port", type=int, default=int(env_default("token_port", "-1")),
+                       help="a TLS port where calls carry a bearer token instead of a client certificate "
+                            "(0: any free one; env LOOM_TOKEN_PORT; default none)")
+    group.add_argument("--tokens", default=env_default("tokens", ""),
+                       help="the token store, tokens.json (env LOOM_TOKENS; `loom token create`)")
+
+
+@dataclass(frozen=True)
+class ServerSecurity:
+    """TLS and identities of one server."""
+
+    cert: str
+    key: str
+    ca: str
+    #: The token store: tokens are accepted (on any TLS port) when set.
+    tokens: str = ""
+    #: Certificate identities this server serves (None: any of the CA's). A model host: the solver.
+    allow: tuple[str, ...] | None = None
+    #: What the server is, for messages ("the model host of glass").
+    serves: str = "this service"
+    #: What each identity may ask (the solver's roles); None: every authenticated identity may ask anything.
+    authorize: Authorize | None = None
+
+    @property
+    def credentials(self) -> Credentials:
+        """This service's own certificate, for the calls it makes to others."""
+        return Credentials(ca=self.ca, cert=self.cert, key=self.key)
+
+    def guard(self) -> Guard:
+        return Guard(tokens=TokenStore(self.tokens) if self.tokens else None, allow=self.allow, serves=self.serves,
+                     authorize=self.authorize)
+
+
+def security_from_args(args: argparse.Namespace, *, tokens: str = "", allow: Sequence[str] | None = None,
+                       serves: str = "this service") -> ServerSecurity | None:
+    """The server's security from its flags (``tokens``, ``allow``: defaults the flags may override); None: off."""
+    given = [bool(args.tls_cert), bool(args.tls_key), bool(args.tls_ca)]
+    if not any(given):
+        return None
+    if not all(given):
+        raise LoomError("TLS needs all three of --tls-cert, --tls-key and --tls-ca (or LOOM_TLS_CERT, LOOM_TLS_KEY, "
+                        "LOOM_TLS_CA)")
+    return ServerSecurity(args.tls_cert, args.tls_key, args.tls_ca, tokens=getattr(args, "tokens", "") or tokens,
+                          allow=tuple(allow) if allow is not None else None, serves=serves)
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def check_exposure(host: str, security: ServerSecurity | None, insecure: bool) -> None:
+    """Refuse to serve plaintext off loopback unless told to, in one line."""
+    if security is None and not insecure and not is_loopback(host):
+        raise LoomError(f"refusing to serve on {host} without TLS: give --tls-cert, --tls-key and --tls-ca "
+                        "(`loom certs issue NAME`), or --insecure to serve plaintext to anyone who reaches it")
+
+
+class _Reloading:
+    """Server certificates read again when their files change (or on SIGHUP): rotation without a restart.
+
+    gRPC asks :meth:`fetch` at every new TLS handshake; an answer of None keeps the
+    configuration it has.  A file caught half-written is tried again at the next handshake.
+    """
+
+    def __init__(self, security: ServerSecurity) -> None:
+        self.security = security
+        self.files = [Path(security.cert), Path(security.key), Path(security.ca)]
+        self.forced = threading.Event()
+        self._stamps = self._stat()
+        self.initial = self._load()
+
+    def _stat(self) -> list[tuple[int, int]]:
+        out = []
+        for f in self.files:
+            try:
+                st = f.stat()
+                out.append((st.st_mtime_ns, st.st_size))
+            except OSError:
+                out.append((0, 0))
+        return out
+
+    def _load(self) -> grpc.ServerCertificateConfiguration:
+        cert, key, ca = (f.read_bytes() for f in self.files)
+        return grpc.ssl_server_certificate_configuration([(key, cert)], root_certificates=ca)
+
+    def fetch(self) -> grpc.ServerCertificateConfiguration | None:
+        stamps = self._stat()
+        if stamps == self._stamps and not self.forced.is_set():
+            return None
+        try:
+            config = self._load()
+        except OSError as exc:
+            log.warning("certificates not reloaded: %s", exc)
+            return None
+        self._stamps = stamps
+        self.forced.clear()
+        log.info("certificates reloaded from %s", self.security.cert)
+        return config
+
+
+@dataclass
+class Served:
+    """A server built by :func:`create_server`, not yet started."""
+
+    server: grpc.Server
+    #: The main port: mutual TLS when secured, else plaintext.
+    port: int
+    health: health.HealthServicer
+    #: The plaintext health-only port and the token port (0: none).
+    health_port: int = 0
+    token_port: int = 0
+    #: One per TLS port: each of gRPC's credentials keeps the configuration it last fetched.
+    reloading: list[_Reloading] = field(default_factory=list, repr=False)
+
+    def reload(self) -> None:
+        """Read the certificates again at the next connection to each port."""
+        for r in self.reloading:
+            r.forced.set()
 
 
 def create_server(
@@ -52,13 +216,24 @@ def create_server(
     register: Callable[[grpc.Server], Sequence[str]],
     *,
     workers: int = DEFAULT_WORKERS,
-) -> tuple[grpc.Server, int, health.HealthServicer]:
+    security: ServerSecurity | None = None,
+    insecure: bool = False,
+    health_port: int = -1,
+    token_port: int = -1,
+) -> Served:
     """A server bound to ``address`` with ``register``'s services, health and reflection.
 
-    ``register`` adds the servicers and returns their full service names.
-    Returns the server (not started), the bound port and the health servicer.
+    ``register`` adds the servicers and returns their full service names.  With
+    ``security`` the port is mutual TLS and every call is authenticated; a
+    ``health_port`` or ``token_port`` >= 0 opens that listener too (0: any free port).
     """
-    server = grpc.server(futures.ThreadPoolExecutor(max_workers=workers), options=CHANNEL_OPTIONS)
+    host = address.rpartition(":")[0]
+    check_exposure(host, security, insecure)
+    if token_port >= 0 and (security is None or not security.tokens):
+        raise LoomError("--token-port needs TLS and a token store (--tokens)")
+    interceptors = [security.guard()] if security is not None else []
+    server = grpc.server(futures.ThreadPoolExecutor(max_workers=workers), options=CHANNEL_OPTIONS,
+                         interceptors=interceptors)
     names = list(register(server))
     health_servicer = health.HealthServicer()
     health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
@@ -66,10 +241,29 @@ def create_server(
         health_servicer.set(name, health_pb2.HealthCheckResponse.SERVING)
     health_servicer.set("", health_pb2.HealthCheckResponse.SERVING)
     enable_reflection([*names, health.SERVICE_NAME], server)
-    port = server.add_insecure_port(address)
-    if port == 0:
-        raise OSError(f"cannot bind {address}")
-    return server, port, health_servicer
+    reloading: list[_Reloading] = []
+
+    def bind(where: str, *, client_certificates: bool | None = None) -> int:
+        """Listen on ``where``: plaintext if ``client_certificates`` is None, else TLS requiring them or not."""
+        if client_certificates is None:
+            port = server.add_insecure_port(where)
+        else:
+            assert security is not None
+            reloading.append(r := _Reloading(security))
+            port = server.add_secure_port(where, grpc.dynamic_ssl_server_credentials(
+                r.initial, r.fetch, require_client_authentication=client_certificates))
+        if port == 0:
+            raise OSError(f"cannot bind {where}")
+        return port
+
+    port = bind(address, client_certificates=True if security is not None else None)
+    served = Served(server, port, health_servicer, reloading=reloading)
+    if token_port >= 0:
+        # the same certificate, no client certificate asked for: the Guard then requires a token
+        served.token_port = bind(f"{host}:{token_port}", client_certificates=False)
+    if health_port >= 0:
+        served.health_port = bind(f"{host}:{health_port}")
+    return served
 
 
 #: The reflection service's current name; its messages are those of v1alpha field for field.
@@ -94,33 +288,50 @@ def enable_reflection(names: Sequence[str], server: grpc.Server) -> None:
     }),))
 
 
+def _announce(path: str, port: int) -> None:
+    tmp = f"{path}.tmp"
+    with open(tmp, "w") as f:
+        f.write(f"{port}\n")
+    os.replace(tmp, path)
+
+
 def serve_until_signalled(
-    server: grpc.Server,
-    health_servicer: health.HealthServicer,
+    served: Served,
     *,
     grace: float,
-    port: int,
     port_file: str = "",
     on_stop: Callable[[], None] | None = None,
 ) -> None:
-    """Start ``server``, announce the port, and block until SIGTERM or SIGINT, then stop gracefully."""
+    """Start the server, announce its ports, and block until SIGTERM or SIGINT, then stop gracefully.
+
+    SIGHUP reads the certificates again.  The port file is written last, so that
+    whoever waits for it finds the health and token port files already there.
+    """
     stopped = threading.Event()
 
     def _stop(signum, _frame) -> None:  # noqa: ANN001
         log.info("received %s, stopping within %.1f s", signal.Signals(signum).name, grace)
         stopped.set()
 
+    def _reload(_signum, _frame) -> None:  # noqa: ANN001
+        served.reload()
+        log.info("SIGHUP: certificates are read again at the next connection")
+
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGHUP, _reload)
+    server, port = served.server, served.port
     server.start()
     if port_file:
-        tmp = f"{port_file}.tmp"
-        with open(tmp, "w") as f:
-            f.write(f"{port}\n")
-        os.replace(tmp, port_file)
-    log.info("serving on port %d", port)
+        for suffix, extra in ((".health", served.health_port), (".token", served.token_port)):
+            if extra:
+                _announce(port_file + suffix, extra)
+        _announce(port_file, port)
+    log.info("serving on port %d%s%s%s", port, " (mutual TLS)" if served.reloading else "",
+             f", tokens on {served.token_port}" if served.token_port else "",
+             f", health on {served.health_port}" if served.health_port else "")
     stopped.wait()
-    health_servicer.enter_graceful_shutdown()
+    served.health.enter_graceful_shutdown()
     server.stop(grace).wait()
     if on_stop is not None:
         on_stop()

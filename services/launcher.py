@@ -12,6 +12,7 @@ stops every child gracefully — SIGTERM, a grace period, then SIGKILL.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import signal
@@ -24,6 +25,7 @@ from pathlib import Path
 from collections.abc import Sequence
 
 from loom._exceptions import LoomError
+from loom import pki
 from loom.project import load_project
 
 from . import supervisor
@@ -51,6 +53,9 @@ class Child:
     run: str = ""
     #: The project's model this process serves ("" for the solver); replicas share it.
     model: str = ""
+    #: A secured project's: the plaintext health-only port, and the solver's token port (0: none).
+    health_port: int = 0
+    token_port: int = 0
 
     @property
     def address(self) -> str:
@@ -65,6 +70,11 @@ class Launcher:
         self.run_dir = run_dir
         self.host = host
         self.solver_port = solver_port
+        self.security = self.project.security
+        if state_dir:
+            self.project = dataclasses.replace(self.project, state_dir=Path(self.state_dir))
+        #: The CA, certificates and tokens of a secured project.
+        self.security_dir = self.project.security_dir
         self.children: dict[str, Child] = {}
         self.procs: dict[str, subprocess.Popen] = {}
         self.stopping = threading.Event()
@@ -73,7 +83,12 @@ class Launcher:
 
     def _spawn(self, child: Child) -> supervisor.Process:
         """Start ``child`` on its port (0 the first time: any); it serves once its port file appears."""
-        process = supervisor.start(child.name, child.argv, port=child.port,
+        argv = list(child.argv)
+        if self.security is not None:  # the same ports again after a restart, as the main port
+            argv += ["--health-port", str(child.health_port)]
+            if child.kind == "solver":
+                argv += ["--token-port", str(child.token_port)]
+        process = supervisor.start(child.name, argv, port=child.port,
                                    port_file=self.run_dir / "ports" / f"{child.name}.port",
                                    log=self.run_dir / "logs" / f"{child.name}.log")
         child.log = str(process.log)
@@ -85,16 +100,42 @@ class Launcher:
         """Wait until every child serves; LoomError naming the first that exits or hangs."""
         for child, process in started:
             child.port = process.wait_serving(START_TIMEOUT, stopping=self.stopping)
+            if self.security is not None:  # written before the port file
+                child.health_port = supervisor.read_port(Path(f"{process.port_file}.health")) or 0
+                if child.kind == "solver":
+                    child.token_port = supervisor.read_port(Path(f"{process.port_file}.token")) or 0
+
+    def _secure(self) -> None:
+        """A secured project: its CA (made if missing) and a certificate for the solver and every hosted model."""
+        sec, directory = self.security, self.security_dir
+        assert sec is not None and directory is not None
+        if not pki.has_ca(directory):
+            pki.init_ca(directory, project=self.project.name)
+            print(f"launcher: created the project CA in {directory}/", flush=True)
+        names = [sec.solver] + [n for n, d in self.project.models.items() if d.run]
+        for name in names:
+            if not pki.paths(directory, name).cert.exists():
+                pki.issue(directory, name)
+
+    def _tls_flags(self, name: str) -> list[str]:
+        if self.security is None:
+            return []
+        files = pki.paths(self.security_dir, name)
+        return ["--tls-cert", str(files.cert), "--tls-key", str(files.key), "--tls-ca", str(files.ca)]
 
     def start(self) -> None:
         py = sys.executable
+        if self.security is not None:
+            self._secure()
         for name, decl in self.project.models.items():
             if not decl.run:
                 continue
+            allow = ["--allow", self.security.solver] if self.security is not None else []
             for k in range(decl.replicas):  # replicas are named glass, glass~2, glass~3, ...
                 child = Child(name if k == 0 else f"{name}~{k + 1}", "model",
                               [py, "-m", "loom.services.model_host", "--model", decl.run, "--name", name,
-                               "--options", json.dumps(decl.options or {}), "--host", self.host], run=decl.run)
+                               "--options", json.dumps(decl.options or {}), "--host", self.host,
+                               *self._tls_flags(name), *allow], run=decl.run)
                 child.model = name
                 self.children[child.name] = child
         self._await([(c, self._spawn(c)) for c in self.children.values()])  # models start side by side
@@ -115,6 +156,13 @@ class Launcher:
             "children": [asdict(c) | {"address": c.address} for c in self.children.values()],
             "remote": {n: d.address for n, d in self.project.models.items() if d.address},
         }
+        if self.security is not None:
+            solver = self.children.get("solver")
+            data["security"] = {
+                "ca": str(pki.paths(self.security_dir, "ca").ca), "dir": str(self.security_dir),
+                "solver_name": self.security.solver,
+                "solver_token": f"127.0.0.1:{solver.token_port}" if solver and solver.token_port else "",
+            }
         tmp = self.run_dir / f"{RUN_FILE}.tmp"
         tmp.write_text(json.dumps(data, indent=2))
         os.replace(tmp, self.run_dir / RUN_FILE)

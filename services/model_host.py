@@ -22,11 +22,21 @@ from typing import Any
 import grpc
 
 from loom import AnalysisError, Model, codec, evaluation
+from loom.access import SOLVER
 from loom._exceptions import DeclarationError, LoomError, ModelError
 from loom.v1 import model_pb2, model_pb2_grpc
 
 from ._rpc import rpc
-from ._server import add_common_flags, configure_logging, create_server, env_default, serve_until_signalled
+from ._server import (
+    Served,
+    ServerSecurity,
+    add_common_flags,
+    configure_logging,
+    create_server,
+    env_default,
+    security_from_args,
+    serve_until_signalled,
+)
 
 log = logging.getLogger("loom.model_host")
 
@@ -91,15 +101,17 @@ class ModelServicer(model_pb2_grpc.ModelServiceServicer):
 
 
 
-def build_server(model: Model, *, name: str = "", address: str = "127.0.0.1:0", workers: int = 16):
-    """(server, port, health) serving ``model``; the caller starts it."""
+def build_server(model: Model, *, name: str = "", address: str = "127.0.0.1:0", workers: int = 16,
+                 security: ServerSecurity | None = None, insecure: bool = False, health_port: int = -1) -> Served:
+    """A server of ``model``, not started; with ``security`` it serves only the identities it allows."""
     servicer = ModelServicer(model, name=name)
 
     def register(server: grpc.Server) -> Sequence[str]:
         model_pb2_grpc.add_ModelServiceServicer_to_server(servicer, server)
         return [model_pb2.DESCRIPTOR.services_by_name["ModelService"].full_name]
 
-    return create_server(address, register, workers=workers)
+    return create_server(address, register, workers=workers, security=security, insecure=insecure,
+                         health_port=health_port)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -108,6 +120,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--name", default=env_default("name", ""), help="the model's name in the project")
     parser.add_argument("--options", default=env_default("model_options", "{}"),
                         help="constructor options as JSON (env LOOM_MODEL_OPTIONS)")
+    parser.add_argument("--allow", default=env_default("allow", SOLVER),
+                        help="with TLS: the identities (certificate names, comma-separated) this host serves "
+                             f"(env LOOM_ALLOW; default {SOLVER}); health checks are answered for anyone")
     add_common_flags(parser)
     args = parser.parse_args(argv)
     configure_logging(args.log_level)
@@ -115,14 +130,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--model is required")
     try:
         options = json.loads(args.options)
+        security = security_from_args(args, allow=[a.strip() for a in args.allow.split(",") if a.strip()],
+                                      serves=f"the model host of {args.name or args.model}")
         model = instantiate(args.model, options)
-        server, port, health = build_server(model, name=args.name, address=f"{args.host}:{args.port}",
-                                            workers=args.workers)
+        served = build_server(model, name=args.name, address=f"{args.host}:{args.port}", workers=args.workers,
+                              security=security, insecure=args.insecure, health_port=args.health_port)
     except (LoomError, OSError, json.JSONDecodeError) as exc:
         print(f"loom-model-host: {exc}", file=sys.stderr)
         return 2
-    log.info("%s (%s) on %s:%d", args.name or model.interface.name, args.model, args.host, port)
-    serve_until_signalled(server, health, grace=args.grace, port=port, port_file=args.port_file)
+    log.info("%s (%s) on %s:%d", args.name or model.interface.name, args.model, args.host, served.port)
+    serve_until_signalled(served, grace=args.grace, port_file=args.port_file)
     return 0
 
 

@@ -28,15 +28,17 @@ import grpc
 from grpc_health.v1 import health_pb2
 from grpc_health.v1.health import HealthServicer
 
-from loom import codec
+from loom import codec, pki
+from loom.access import TOKENS, Identity, Security
 from loom._exceptions import IncompatibleModel, LoomError, ModelTimeout, ModelUnavailable
 from loom._status import status_proto
 from loom.client import GrpcModelClient, ReplicatedModelClient
 from loom.codec import duration, from_proto, to_proto
+from loom.credentials import Credentials
 from loom.evaluation import ModelClient
 from loom.events import Change, Committed, Event, LoopIteration, ModelFinished, ModelStarted, ValueChange
 from loom.journal import Journal
-from loom.project import bind, load_project
+from loom.project import Project, bind, load_project
 from loom.solver import Engine, explain_unbindable
 from loom.types import ValueType
 from loom.v1 import parameter_pb2 as pb
@@ -45,7 +47,19 @@ from loom.v1 import solver_pb2_grpc
 
 from ._pages import revision_page
 from ._rpc import rpc
-from ._server import add_common_flags, configure_logging, create_server, env_default, serve_until_signalled
+from ._auth import Authorize, caller
+from ._server import (
+    Served,
+    ServerSecurity,
+    add_common_flags,
+    add_token_flags,
+    check_exposure,
+    configure_logging,
+    create_server,
+    env_default,
+    security_from_args,
+    serve_until_signalled,
+)
 
 log = logging.getLogger("loom.solver")
 
@@ -95,6 +109,14 @@ def event_to_proto(engine: Engine, event: Event) -> spb.PropagateResponse:
 
 def _changes_from_proto(changes) -> list[Change]:  # noqa: ANN001
     return [Change(c.path, from_proto(c.value), c.unit) for c in changes]
+
+
+def _author(request, context) -> str:  # noqa: ANN001
+    """The journal's author: the authenticated identity; on an unsecured server what the request says (or the peer)."""
+    identity = caller()
+    if identity is not None:
+        return identity.name
+    return request.author or context.peer()
 
 
 class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
@@ -157,7 +179,7 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
     def Propagate(self, request, context):  # noqa: N802, ANN001
         engine = self.engine
         changes = _changes_from_proto(request.changes)
-        options = dict(dry_run=request.dry_run, author=request.author or context.peer(), message=request.message,
+        options = dict(dry_run=request.dry_run, author=_author(request, context), message=request.message,
                        base_revision=request.base_revision if request.HasField("base_revision") else None,
                        outputs=list(request.outputs))
         if request.event_view != spb.EVENT_VIEW_PROGRESS:  # only the result: run on this RPC's own thread
@@ -212,7 +234,7 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
     @rpc
     def RevertRevision(self, request, context):  # noqa: N802, ANN001
         outcome = self.engine.revert(
-            request.revision, author=request.author or context.peer(),
+            request.revision, author=_author(request, context),
             base_revision=request.base_revision if request.HasField("base_revision") else None)
         if not outcome.changes:
             return spb.RevertRevisionResponse()
@@ -224,7 +246,7 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
     def ResolveProject(self, request, context):  # noqa: N802, ANN001
         before = self.engine.head
         outcome = self.engine.resolve(
-            author=request.author or context.peer(), message=request.message or "re-solve",
+            author=_author(request, context), message=request.message or "re-solve",
             base_revision=request.base_revision if request.HasField("base_revision") else None)
         if outcome.revision == before:
             return spb.ResolveProjectResponse()
@@ -232,13 +254,15 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
         return spb.ResolveProjectResponse(revision=self._revision_info(record, include_changes=True))
 
 
-def connect(project_path: str | Path, addresses: Mapping[str, Sequence[str]], *, state_dir: str | Path | None = None,
-            timeout: float = CONNECT_TIMEOUT) -> tuple[Engine, dict[str, ModelClient]]:
+def connect(project_path: str | Path | Project, addresses: Mapping[str, Sequence[str]], *,
+            state_dir: str | Path | None = None, timeout: float = CONNECT_TIMEOUT,
+            credentials: Credentials | None = None) -> tuple[Engine, dict[str, ModelClient]]:
     """Load the project, reach every model, bind, open the journal: a ready Engine.
 
     ``state_dir`` overrides the project file's state folder (where the journal is).
+    ``credentials`` (the solver's certificate and the project CA) make every model call mutual TLS.
     """
-    project = load_project(project_path)
+    project = project_path if isinstance(project_path, Project) else load_project(project_path)
     if state_dir:
         project = dataclasses.replace(project, state_dir=Path(state_dir).resolve())
     clients: dict[str, ModelClient] = {}
@@ -247,8 +271,8 @@ def connect(project_path: str | Path, addresses: Mapping[str, Sequence[str]], *,
         if not served:
             raise LoomError(f"{project.path}: model {name} has no address (start it with `loom up`, or pass "
                             f"--model {name}=host:port)")
-        clients[name] = GrpcModelClient(served[0], name=name) if len(served) == 1 else \
-            ReplicatedModelClient(served, name=name)
+        clients[name] = GrpcModelClient(served[0], name=name, credentials=credentials) if len(served) == 1 else \
+            ReplicatedModelClient(served, name=name, credentials=credentials)
     interfaces = {}
     deadline = time.monotonic() + timeout
     for name, client in clients.items():
@@ -310,14 +334,51 @@ def _reconnected(engine: Engine, name: str, health: HealthServicer | None, clien
         log.info("%s: revision %d", outcome.message, outcome.revision)
 
 
-def build_server(engine: Engine, *, address: str = "127.0.0.1:0", workers: int = SOLVER_WORKERS):
+def authorizer(security: Security) -> Authorize:
+    """What each identity may ask of the solver, by the project's roles (docs/security.md)."""
+
+    def authorize(method: str, request: Any, identity: Identity) -> None:
+        name = method.rpartition("/")[2]
+        if name == "Propagate" and not request.dry_run:
+            security.require_write(identity, [c.path for c in request.changes])
+        elif name == "RevertRevision":
+            security.require(identity, "revert", f"revert to revision {request.revision}")
+        elif name == "ResolveProject":
+            security.require(identity, "resolve", "re-solve the project")
+        else:  # describe, get, watch, log, diff, and dry runs
+            security.require(identity, "read", "read the project")
+    return authorize
+
+
+def build_server(engine: Engine, *, address: str = "127.0.0.1:0", workers: int = SOLVER_WORKERS,
+                 security: ServerSecurity | None = None, insecure: bool = False, health_port: int = -1,
+                 token_port: int = -1) -> Served:
     servicer = SolverServicer(engine)
 
     def register(server: grpc.Server) -> Sequence[str]:
         solver_pb2_grpc.add_SolverServiceServicer_to_server(servicer, server)
         return [spb.DESCRIPTOR.services_by_name["SolverService"].full_name]
 
-    return create_server(address, register, workers=workers)
+    return create_server(address, register, workers=workers, security=security, insecure=insecure,
+                         health_port=health_port, token_port=token_port)
+
+
+def server_security(args: argparse.Namespace, project: Project) -> ServerSecurity | None:
+    """The solver's TLS and roles: its flags, else the project's security folder (certs/solver.crt, tokens.json)."""
+    sec = project.security
+    if sec is not None and project.security_dir is not None and not (args.tls_cert or args.tls_key or args.tls_ca):
+        files = pki.paths(project.security_dir, sec.solver)
+        args.tls_cert, args.tls_key, args.tls_ca = str(files.cert), str(files.key), str(files.ca)
+        args.tokens = args.tokens or str(project.security_dir / TOKENS)
+    security = security_from_args(args, serves="the solver")
+    if security is None:
+        if sec is not None:
+            raise LoomError(f"{project.file}: the project is secured (security:) but the solver has no certificate")
+        return None
+    if sec is None:
+        raise LoomError("the solver has TLS flags but the project file has no security: section saying who may "
+                        "do what")
+    return dataclasses.replace(security, authorize=authorizer(sec))
 
 
 def parse_addresses(items: Sequence[str]) -> dict[str, list[str]]:
@@ -341,21 +402,28 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="the journal's folder, instead of the project file's (env LOOM_STATE_DIR)")
     # Every WatchRevisions and streaming Propagate holds a worker for its life: room for many watchers.
     add_common_flags(parser, default_port=50051, default_workers=SOLVER_WORKERS)
+    add_token_flags(parser)
     args = parser.parse_args(argv)
     configure_logging(args.log_level)
     if not args.project:
         parser.error("a project file is required")
     try:
-        engine, _ = connect(args.project, parse_addresses(args.model), state_dir=args.state_dir)
+        project = load_project(args.project)
+        if args.state_dir:
+            project = dataclasses.replace(project, state_dir=Path(args.state_dir).resolve())
+        security = server_security(args, project)
+        check_exposure(args.host, security, args.insecure)
+        engine, _ = connect(project, parse_addresses(args.model), state_dir=args.state_dir,
+                            credentials=security.credentials if security else None)
         for outcome in engine.catch_up():
             log.info("%s: revision %d, %d values", outcome.message, outcome.revision, len(outcome.changes))
-        server, port, health = build_server(engine, address=f"{args.host}:{args.port}", workers=args.workers)
-        watch_models(engine, health)
+        served = build_server(engine, address=f"{args.host}:{args.port}", workers=args.workers, security=security,
+                              insecure=args.insecure, health_port=args.health_port, token_port=args.token_port)
+        watch_models(engine, served.health)
     except (LoomError, OSError) as exc:
         print(f"loom-solver: {exc}", file=sys.stderr)
         return 2
-    serve_until_signalled(server, health, grace=args.grace, port=port, port_file=args.port_file,
-                          on_stop=engine.close)
+    serve_until_signalled(served, grace=args.grace, port_file=args.port_file, on_stop=engine.close)
     return 0
 
 

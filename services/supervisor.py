@@ -67,7 +67,7 @@ class Process:
         """The port, once the service serves; LoomError naming it (and its log) if it exits or hangs."""
         deadline = time.monotonic() + timeout
         while True:
-            port = _read_port(self.port_file)
+            port = read_port(self.port_file)
             if port is not None:
                 return port
             if stopping is not None and stopping.is_set():
@@ -85,7 +85,8 @@ class Process:
         return stop_processes([self.proc], timeout)[0]
 
 
-def _read_port(port_file: Path) -> int | None:
+def read_port(port_file: Path) -> int | None:
+    """The port a service announced in ``port_file``; None if it has not (yet)."""
     try:
         text = port_file.read_text().strip()
     except OSError:

@@ -18,6 +18,7 @@ from google.protobuf.timestamp_pb2 import Timestamp
 
 from loom import Blob
 from loom._exceptions import ValidationError
+from loom.access import Identity, Security
 from loom.codec import to_proto
 from loom.paths import split_path
 from loom.evolution.v1 import evolution_pb2 as epb
@@ -38,7 +39,8 @@ from loom.v1 import parameter_pb2
 
 from .. import _pages
 from .._rpc import rpc
-from .._server import create_server
+from .._auth import Authorize
+from .._server import Served, ServerSecurity, create_server
 
 OPERATORS = {"start": epb.OPERATOR_START, "mutate": epb.OPERATOR_MUTATE, "steer": epb.OPERATOR_STEER,
              "select": epb.OPERATOR_SELECT, "mate-random": epb.OPERATOR_MATE_RANDOM,
@@ -325,12 +327,26 @@ class EvolutionServicer(evolution_pb2_grpc.EvolutionServiceServicer):
         return epb.RenderLineageResponse(image=png_blob(self.workbench.lineage_png(request.session_id)))
 
 
-def build_server(workbench: Workbench, *, address: str = "127.0.0.1:0", workers: int = 16):
-    """(server, port, health) serving the workbench; the caller starts it."""
+def authorizer(security: Security) -> Authorize:
+    """Committing a variant needs the project's ``evolve`` permission; everything else ``read``."""
+
+    def authorize(method: str, request: Any, identity: Identity) -> None:
+        if method.endswith("/CommitVariant"):
+            security.require(identity, "evolve", "commit an evolved variant")
+        else:
+            security.require(identity, "read", "evolve forms of the project")
+    return authorize
+
+
+def build_server(workbench: Workbench, *, address: str = "127.0.0.1:0", workers: int = 16,
+                 security: ServerSecurity | None = None, insecure: bool = False, health_port: int = -1,
+                 token_port: int = -1) -> Served:
+    """A server of the workbench, not started."""
     servicer = EvolutionServicer(workbench)
 
     def register(server: grpc.Server) -> Sequence[str]:
         evolution_pb2_grpc.add_EvolutionServiceServicer_to_server(servicer, server)
         return [epb.DESCRIPTOR.services_by_name["EvolutionService"].full_name]
 
-    return create_server(address, register, workers=workers)
+    return create_server(address, register, workers=workers, security=security, insecure=insecure,
+                         health_port=health_port, token_port=token_port)

@@ -15,6 +15,7 @@ import grpc
 
 from loom._status import to_exception
 from loom.client import DEFAULT_TIMEOUT, channel
+from loom.credentials import Credentials
 from loom.evolution.v1 import evolution_pb2 as epb
 from loom.evolution.v1 import evolution_pb2_grpc
 
@@ -26,10 +27,11 @@ GLB = "model/gltf-binary"
 class EvolutionClient:
     """The evolution service at ``address``."""
 
-    def __init__(self, address: str, *, timeout: float = DEFAULT_TIMEOUT) -> None:
+    def __init__(self, address: str, *, timeout: float = DEFAULT_TIMEOUT, credentials: Credentials | None = None,
+                 server_name: str = "evolution") -> None:
         self.address = address
         self.timeout = timeout
-        self._channel = channel(address)
+        self._channel = channel(address, credentials, server_name=server_name)
         self._stub = evolution_pb2_grpc.EvolutionServiceStub(self._channel)
 
     def __enter__(self) -> EvolutionClient:

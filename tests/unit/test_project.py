@@ -126,7 +126,7 @@ def test_connections_without_spaces_and_with_comparisons_parse(tmp_path):
     ("models:\n  form: {run: a.b:C}\n", 1, "missing required key name"),
     ("name: x\n", 1, "missing required key models"),
     ("name: x\nmodels: {form: {run: a.b:C}}\nsolvr: {}\n", 3,
-     "unknown key solvr (did you mean solver?); expected name, models, connections, solver"),
+     "unknown key solvr (did you mean solver?); expected name, models, connections, solver, security"),
     ("name: x\nname: y\nmodels: {form: {run: a.b:C}}\n", 2, "key name appears twice (first at line 1)"),
     ("name: [x]\nmodels: {form: {run: a.b:C}}\n", 1, "name: expected text, got a list"),
     ("name: x\nmodels: {}\n", 2, "models: a project needs at least one model"),
