@@ -90,16 +90,15 @@ class ScenarioFile(pytest.File):
             raise self._setup_error
         if self._runner is None:
             from loom._exceptions import LoomError
-            from loom.client import SolverClient
             from loom.scenario import Runner, start_revision
 
-            from ._up import solver_address
+            from ._up import solver_client
 
             config = self.config
             start = config.getoption("loom_from")
             try:
                 start_revision(start)
-                self._client = SolverClient(solver_address(_where(config)))
+                self._client = solver_client(_where(config))  # LOOM_TOKEN and the CA of a secured project too
                 runner = Runner(self.scenario, self._client, author=config.getoption("loom_author"),
                                 start=start if start in ("head", "defaults") else int(start))
                 runner.prepare()

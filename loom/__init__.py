@@ -19,7 +19,9 @@ from ._exceptions import (
     ModelTimeout,
     ModelUnavailable,
     NotFoundError,
+    PermissionDenied,
     ProjectError,
+    Unauthenticated,
     ValidationError,
 )
 from .function import func_model
@@ -47,7 +49,9 @@ __all__ = [
     "ModelUnavailable",
     "NotFoundError",
     "ParameterSpec",
+    "PermissionDenied",
     "ProjectError",
+    "Unauthenticated",
     "UnitError",
     "ValidationError",
     "ValueType",

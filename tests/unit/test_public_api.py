@@ -12,7 +12,8 @@ def test_the_public_names_are_pinned():
     assert loom.__all__ == [
         "AnalysisError", "Blob", "Causality", "ConflictError", "ConvergenceError", "DeclarationError",
         "DrivenValueError", "ExpressionError", "IncompatibleModel", "InvalidReply", "Interface", "JournalError", "LoomError", "Model",
-        "ModelError", "ModelTimeout", "ModelUnavailable", "NotFoundError", "ParameterSpec", "ProjectError", "UnitError",
+        "ModelError", "ModelTimeout", "ModelUnavailable", "NotFoundError", "ParameterSpec", "PermissionDenied",
+        "ProjectError", "Unauthenticated", "UnitError",
         "ValidationError", "ValueType", "func_model",
     ]
     assert all(hasattr(loom, name) for name in loom.__all__)
