@@ -180,9 +180,12 @@ def cmd_serve(args) -> int:  # noqa: ANN001
     if secured:
         from loom import pki
 
-        if not pki.paths(up["security"]["dir"], "evolution").cert.exists():
-            pki.issue(up["security"]["dir"], "evolution")
-        argv += ["--project", up["project"], "--token-port", "0", "--health-port", "0"]
+        folder = Path(up["security"]["dir"])
+        files = pki.paths(folder, "evolution")
+        if not files.cert.exists():
+            pki.issue(folder, "evolution")
+        argv += ["--project", up["project"], "--token-port", "0", "--health-port", "0", "--tls-cert", str(files.cert),
+                 "--tls-key", str(files.key), "--tls-ca", str(files.ca), "--tokens", str(folder / "tokens.json")]
     port_file = directory / "evolution.port"
     process = supervisor.start("the evolution service", argv, port=args.port, port_file=port_file, log=log_path,
                                new_session=True)

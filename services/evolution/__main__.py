@@ -18,6 +18,7 @@ from pathlib import Path
 
 from loom import pki
 from loom._exceptions import LoomError
+from loom.access import TOKENS
 from loom.client import SolverClient
 from loom.models.evolution import Workbench
 from loom.project import load_project
@@ -42,11 +43,12 @@ IDENTITY = "evolution"
 
 def _security(args: argparse.Namespace) -> tuple[ServerSecurity | None, str]:
     """The service's security, and the name of the solver's identity."""
-    sec = load_project(args.project).security if args.project else None
-    if sec is not None and not (args.tls_cert or args.tls_key or args.tls_ca):
-        files = pki.paths(sec.dir, IDENTITY)
+    project = load_project(args.project) if args.project else None
+    sec = project.security if project is not None else None
+    if project is not None and project.security_dir is not None and not (args.tls_cert or args.tls_key or args.tls_ca):
+        files = pki.paths(project.security_dir, IDENTITY)
         args.tls_cert, args.tls_key, args.tls_ca = str(files.cert), str(files.key), str(files.ca)
-        args.tokens = args.tokens or str(sec.tokens)
+        args.tokens = args.tokens or str(project.security_dir / TOKENS)
     security = security_from_args(args, serves="the evolution service")
     if security is None:
         return None, "solver"

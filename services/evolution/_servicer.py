@@ -39,7 +39,7 @@ from loom.v1 import parameter_pb2
 
 from .. import _pages
 from .._rpc import rpc
-from .._auth import Authorize
+from .._auth import Authorize, caller
 from .._server import Served, ServerSecurity, create_server
 
 OPERATORS = {"start": epb.OPERATOR_START, "mutate": epb.OPERATOR_MUTATE, "steer": epb.OPERATOR_STEER,
@@ -216,7 +216,7 @@ class EvolutionServicer(evolution_pb2_grpc.EvolutionServiceServicer):
         count = variant_count(request)
         s = self.workbench.start(spec, seed=_opt(request, "seed"), rate=request.rate if request.HasField("rate")
                                  else 1.0, count=count, check=request.check_verdicts,
-                                 author=request.author or context.peer(), momentum=_opt(request, "momentum"))
+                                 author=_author(request, context), momentum=_opt(request, "momentum"))
         return epb.StartSessionResponse(session=session_to_pb(s), generation=generation_to_pb(s.current))
 
     @rpc
@@ -293,8 +293,12 @@ class EvolutionServicer(evolution_pb2_grpc.EvolutionServiceServicer):
 
     @rpc
     def CommitVariant(self, request, context):  # noqa: N802, ANN001
-        revision, v = self.workbench.commit(request.session_id, request.variant, author=request.author,
-                                            message=request.message)
+        author, message = request.author, request.message
+        who = caller()
+        if who is not None:  # the solver records the evolution service as the author: the message says for whom
+            author = who.name
+            message = message or f"evolution session {request.session_id}: variant {request.variant}, for {who.name}"
+        revision, v = self.workbench.commit(request.session_id, request.variant, author=author, message=message)
         return epb.CommitVariantResponse(revision=revision, variant=variant_to_pb(v))
 
     @rpc
@@ -325,6 +329,12 @@ class EvolutionServicer(evolution_pb2_grpc.EvolutionServiceServicer):
     @rpc
     def RenderLineage(self, request, context):  # noqa: N802, ANN001
         return epb.RenderLineageResponse(image=png_blob(self.workbench.lineage_png(request.session_id)))
+
+
+def _author(request, context) -> str:  # noqa: ANN001
+    """Who started a session: the authenticated identity, else what the request says (or the peer)."""
+    who = caller()
+    return who.name if who is not None else request.author or context.peer()
 
 
 def authorizer(security: Security) -> Authorize:

@@ -29,10 +29,11 @@ def cli_env(run_dir: Path) -> dict[str, str]:
     return env
 
 
-def loom(run_dir: Path, *args: str, check: bool = False, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    """Run the `loom` command as a user would; returns the finished process."""
+def loom(run_dir: Path, *args: str, check: bool = False, timeout: float = 300,
+         env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    """Run the `loom` command as a user would (``env``: variables to add); returns the finished process."""
     proc = subprocess.run([sys.executable, "-m", "loom", *args], capture_output=True, text=True,
-                          env=cli_env(run_dir), timeout=timeout, cwd=run_dir.parent)
+                          env={**cli_env(run_dir), **(env or {})}, timeout=timeout, cwd=run_dir.parent)
     if check and proc.returncode != 0:
         raise AssertionError(f"loom {' '.join(args)} exited {proc.returncode}:\n{proc.stdout}\n{proc.stderr}")
     return proc

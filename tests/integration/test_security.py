@@ -27,7 +27,7 @@ from loom.client import SolverClient
 from loom.credentials import Credentials
 from loom.v1 import model_pb2, model_pb2_grpc, solver_pb2, solver_pb2_grpc
 
-from .conftest import PROJECTS, cli_env, loom, tool
+from .conftest import EXAMPLES, PROJECTS, cli_env, loom, tool
 
 PROJECT = PROJECTS / "secure_pump.yaml"
 
@@ -258,3 +258,47 @@ def test_certs_and_tokens_name_what_is_wrong(tmp_path: Path) -> None:
     assert bad.returncode == 1 and "identity 'no such name'" in bad.stderr
     role = loom(run_dir, "token", "create", "eve", "--role", "emperor", "--project", str(PROJECT))
     assert role.returncode == 1 and "--role 'emperor': no such role" in role.stderr
+
+
+def test_evolution_commits_as_its_own_identity_for_a_caller_with_evolve(up, tmp_path: Path) -> None:  # noqa: ANN001
+    """The door project, secured: a designer's token may commit an evolved form, a viewer's may not."""
+    door = EXAMPLES / "door"
+    text = (door / "project.yaml").read_text()
+    project = tmp_path / "door.yaml"
+    project.write_text(text.replace("solver:\n", "security:\n"
+                                    "  roles:\n"
+                                    "    designer: {write: [form.*], evolve: true}\n"
+                                    "  grants:\n"
+                                    "    evolution: {write: [form.*]}\n"
+                                    "solver:\n", 1))
+    run = up(project)
+    designer = run.loom("token", "create", "alice", "--role", "designer", check=True).stdout.strip()
+    viewer = run.loom("token", "create", "vic", "--role", "viewer", check=True).stdout.strip()
+    try:
+        run.loom("evolve", "serve", check=True)
+        genes = str(door / "genes.yaml")
+        anonymous = run.loom("evolve", "start", genes, "--seed", "5")
+        assert anonymous.returncode == 1 and "no identity" in anonymous.stderr
+        as_alice, as_vic = _evolve_as(run, designer), _evolve_as(run, viewer)
+        proc = as_vic("start", genes, "--seed", "5", "--rate", "0.1", "--json")  # reading and breeding: any role
+        assert proc.returncode == 0, proc.stderr
+        started = json.loads(proc.stdout)
+        head = json.loads(run.loom("log", "--json", env={"LOOM_TOKEN": viewer}, check=True).stdout)[0]["revision"]
+        denied = as_vic("--session", started["session"], "commit", "2")
+        assert denied.returncode == 1
+        assert "token 'vic' (roles: viewer) may not commit an evolved variant" in denied.stderr
+        proc = as_alice("--session", started["session"], "commit", "2", "--json")
+        assert proc.returncode == 0, proc.stderr
+        committed = json.loads(proc.stdout)
+        assert committed["revision"] == head + 1
+        record = json.loads(run.loom("log", "--json", env={"LOOM_TOKEN": viewer}, check=True).stdout)[0]
+        assert record["revision"] == head + 1 and record["author"] == "evolution"
+        assert record["message"].endswith("for alice")
+    finally:
+        run.loom("evolve", "stop")
+
+
+def _evolve_as(run, token: str):  # noqa: ANN001, ANN202
+    def call(*args: str) -> subprocess.CompletedProcess[str]:
+        return run.loom("evolve", *args, env={"LOOM_TOKEN": token})
+    return call
