@@ -316,8 +316,27 @@ class BridgeServer:
                 registers[a - start_address] = image[a]
 
     async def _write(self, unit: int, table: str, address: int, values: list[int], request: _Request) -> None:
-        at = self._at.get((unit, table), {})
+        """Check a write whole, then stage its halves or propagate it; _Refused, with nothing applied, if not.
+
+        A refused write also drops the staged words, from its host, of every entry it touched, so that a
+        refused pair leaves no half behind for a later lone half to combine with.
+        """
         touched: dict[Entry, dict[int, int]] = {}
+        try:
+            await self._checked_write(unit, table, address, values, request, touched)
+        except _Refused:
+            for e in touched:
+                key = (e.unit, e.table, e.address)
+                staged = self._staged.get(key)
+                if staged is not None and staged.host == request.host:
+                    del self._staged[key]
+                    log.info("%s: dropped the half staged by %s, with the write refused; nothing applied", e.path,
+                             request.host)
+            raise
+
+    async def _checked_write(self, unit: int, table: str, address: int, values: list[int], request: _Request,
+                             touched: dict[Entry, dict[int, int]]) -> None:
+        at = self._at.get((unit, table), {})
         for i, word in enumerate(values):
             a = address + i
             e = at.get(a)
@@ -362,7 +381,7 @@ class BridgeServer:
                          ", ".join(f"{p}={v:g}" if not isinstance(v, bool) else f"{p}={v}"
                                    for p, v in changes.items()), result.revision)
             for key in consumed:
-                del self._staged[key]
+                self._staged.pop(key, None)
             for key, st in staged.items():
                 self._staged[key] = st
                 e = at[key[2]]

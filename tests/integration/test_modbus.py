@@ -210,6 +210,34 @@ def test_a_float32_is_applied_only_when_both_halves_arrive(up) -> None:
         assert snapshot(run) == before
 
 
+def test_a_refused_pair_leaves_no_half_behind(up) -> None:
+    run = up(PUMP)
+    with serving(run, MAPS / "serve.yaml") as (port, server), ModbusTcpClient("127.0.0.1", port=port) as c:
+        before = snapshot(run)
+        # pump.curve is little-endian: register 2 holds the low word, register 3 the high word.
+        # 0x8000_0001 is -1.4e-45, below pump.curve's minimum 0: the pair is refused on its second half
+        assert c.write_register(3, 0x8000, device_id=1).registers == [0x8000]  # staged
+        response = c.write_register(2, 0x0001, device_id=1)
+        assert response.isError() and response.exception_code == 0x03
+        # at once, a lone low half: with the high half still staged, 0x8000_0000 would commit -0.0
+        assert not c.write_register(2, 0x0000, device_id=1).isError()
+        assert snapshot(run) == before
+        assert "pump.curve: dropped the half staged by 127.0.0.1, with the write refused" in server.output
+        # the lone half is staged in its turn: a high half completes it (0x3800_0000 is 2**-15)
+        assert not c.write_register(3, 0x3800, device_id=1).isError()
+        assert run.client.head() == before[0] + 1
+        assert run.client.get(["pump.curve"])["pump.curve"] == 2.0 ** -15
+
+        # a write refused for its address drops the half it touched too: 16 on registers 3-4 where 4 is
+        # pipe.static_head in bounds but 3 completes nothing; then 5 is read-only for this client
+        before = snapshot(run)
+        assert not c.write_register(2, 0x0000, device_id=1).isError()  # staged low half of pump.curve
+        response = c.write_registers(3, [0x3900, 0, 0], device_id=1)    # 3, 4, then 5: not this client's
+        assert response.isError() and response.exception_code == 0x02
+        assert not c.write_register(3, 0x3900, device_id=1).isError()   # staged: the low half was dropped
+        assert snapshot(run) == before
+
+
 def test_server_with_mbpoll(up) -> None:
     mbpoll = shutil.which("mbpoll")
     if mbpoll is None:
