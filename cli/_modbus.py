@@ -1,8 +1,8 @@
 """``loom modbus serve MAP`` and ``loom modbus poll MAP``.
 
 :func:`register` adds the ``modbus`` command to the ``loom`` parser.  Nothing
-here imports pymodbus until a command runs, so ``loom --help`` stays fast and
-works without it.  Both commands check the map against the running project
+here imports pymodbus until ``poll`` runs (``serve`` does not need it), so
+``loom --help`` stays fast and works without it.  Both commands check the map against the running project
 first (one line, exit 1, on any problem), then run until SIGINT or SIGTERM and
 stop gracefully; their log lines go to stderr.
 """
@@ -53,10 +53,11 @@ def _setup(args: argparse.Namespace, regmap: RegisterMap | None = None) -> tuple
     from ._up import solver_address
     from loom.client import SolverClient
 
-    try:
-        import pymodbus  # noqa: F401
-    except ImportError as exc:
-        raise LoomError("pymodbus is not installed (pip install 'loom[modbus]')") from exc
+    if args.func is cmd_poll:  # the server is asyncio's own; the poller is pymodbus's client
+        try:
+            import pymodbus  # noqa: F401
+        except ImportError as exc:
+            raise LoomError("pymodbus is not installed (pip install 'loom[modbus]')") from exc
     regmap = regmap or load_map(args.map)
     client = SolverClient(solver_address(args))
     try:
@@ -93,9 +94,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
         bound_host, bound_port = await server.start()
         try:
             units = regmap.units
-            log.info("serving Modbus TCP on %s:%d: %d entries in unit%s %s of the project at %s (revision %d)",
-                     bound_host, bound_port, len(regmap.entries), "s" if len(units) > 1 else "",
-                     ", ".join(map(str, units)), client.address, server.revision)
+            log.info("serving Modbus TCP on %s:%d: %d entries in unit%s %s of the project at %s (revision %d); "
+                     "up to %d connections, idle ones closed after %g s", bound_host, bound_port,
+                     len(regmap.entries), "s" if len(units) > 1 else "", ", ".join(map(str, units)), client.address,
+                     server.revision, server.max_connections, server.idle_timeout)
             await stop.wait()
         finally:
             await server.stop()

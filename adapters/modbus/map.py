@@ -5,7 +5,7 @@ A register map is YAML (docs/modbus.md is its reference)::
     word_order: big                 # of 32-bit values, unless an entry says otherwise
     stage_timeout: 2 s              # how long half of a 32-bit write waits for its other half
     write: [127.0.0.1]              # clients allowed to write (default: any)
-    server: {host: 127.0.0.1, port: 5020}                   # loom modbus serve
+    server: {host: 127.0.0.1, port: 5020, idle_timeout: 60 s, max_connections: 256}   # loom modbus serve
     device: {host: 127.0.0.1, port: 502, interval: 1 s}     # loom modbus poll
     units:
       1:
@@ -75,9 +75,13 @@ DEFAULT_BACKOFF = 0.5
 DEFAULT_BACKOFF_MAX = 10.0
 #: Seconds half of a 32-bit value waits for its other half.
 DEFAULT_STAGE_TIMEOUT = 2.0
+#: Seconds ``serve`` keeps a connection that sends no complete frame.
+DEFAULT_IDLE_TIMEOUT = 60.0
+#: Connections ``serve`` keeps open at once; it closes new ones beyond.
+DEFAULT_MAX_CONNECTIONS = 256
 
 _TOP_KEYS = ("word_order", "stage_timeout", "write", "server", "device", "units")
-_SERVER_KEYS = ("host", "port")
+_SERVER_KEYS = ("host", "port", "idle_timeout", "max_connections")
 _DEVICE_KEYS = ("host", "port", "interval", "timeout", "backoff", "backoff_max")
 _ENTRY_KEYS = ("address", "path", "type", "word_order", "scale", "offset", "count", "writable", "write",
                "deadband")
@@ -153,10 +157,12 @@ class DeviceSettings:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class ServerSettings:
-    """Where ``loom modbus serve`` listens."""
+    """Where ``loom modbus serve`` listens, and for how many clients."""
 
     host: str = DEFAULT_SERVER_HOST
     port: int = DEFAULT_SERVER_PORT
+    idle_timeout: float = DEFAULT_IDLE_TIMEOUT
+    max_connections: int = DEFAULT_MAX_CONNECTIONS
 
 
 @dataclass(frozen=True)
@@ -322,9 +328,16 @@ class _Loader(YamlReader):
     # -- sections ---------------------------------------------------------------------------------------------------
     def server(self, node: yaml.nodes.Node) -> ServerSettings:
         keys = self.mapping(node, "server", _SERVER_KEYS)
-        return ServerSettings(
-            host=self.text(keys["host"][1], "server.host") if "host" in keys else DEFAULT_SERVER_HOST,
-            port=self.integer(keys["port"][1], "server.port", 0, 65535) if "port" in keys else DEFAULT_SERVER_PORT)
+        got: dict[str, Any] = {}
+        if "host" in keys:
+            got["host"] = self.text(keys["host"][1], "server.host")
+        if "port" in keys:
+            got["port"] = self.integer(keys["port"][1], "server.port", 0, 65535)
+        if "idle_timeout" in keys:
+            got["idle_timeout"] = self.seconds(keys["idle_timeout"][1], "server.idle_timeout")
+        if "max_connections" in keys:
+            got["max_connections"] = self.integer(keys["max_connections"][1], "server.max_connections", 1, 10000)
+        return ServerSettings(**got)
 
     def device(self, node: yaml.nodes.Node) -> DeviceSettings:
         keys = self.mapping(node, "device", _DEVICE_KEYS)

@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 import re
 import shutil
+import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -236,6 +238,197 @@ def test_a_refused_pair_leaves_no_half_behind(up) -> None:
         assert response.isError() and response.exception_code == 0x02
         assert not c.write_register(3, 0x3900, device_id=1).isError()   # staged: the low half was dropped
         assert snapshot(run) == before
+
+
+class Raw:
+    """A raw TCP connection to the bridge: frames written byte for byte, responses read back as PDUs."""
+
+    def __init__(self, port: int, timeout: float = 10.0) -> None:
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=timeout)
+        self.tid = 0
+
+    def send(self, data: bytes) -> None:
+        self.sock.sendall(data)
+
+    def ask(self, pdu: bytes, unit: int = 1) -> bytes:
+        """Send one request PDU in a well-formed frame; the response PDU (its MBAP header checked)."""
+        self.tid = (self.tid + 1) % 65536
+        self.send(struct.pack(">HHHB", self.tid, 0, len(pdu) + 1, unit) + pdu)
+        head = self._read(7)
+        tid, protocol, length, got_unit = struct.unpack(">HHHB", head)
+        assert (tid, protocol, got_unit) == (self.tid, 0, unit), head
+        return self._read(length - 1)
+
+    def _read(self, n: int) -> bytes:
+        data = b""
+        while len(data) < n:
+            chunk = self.sock.recv(n - len(data))
+            if not chunk:
+                raise ConnectionError(f"closed after {len(data)} of {n} bytes")
+            data += chunk
+        return data
+
+    def closed(self) -> bool:
+        """Whether the bridge closes the connection (within the socket's timeout) without sending anything."""
+        try:
+            return self.sock.recv(1) == b""
+        except ConnectionResetError:
+            return True
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def read_pdu(fc: int, address: int, count: int) -> bytes:
+    return struct.pack(">BHH", fc, address, count)
+
+
+def test_requests_outside_modbus_limits_get_the_exceptions_the_specification_gives(up) -> None:
+    run = up(PUMP)
+    with serving(run, MAPS / "serve.yaml") as (port, server):
+        raw = Raw(port)
+        before = snapshot(run)
+        illegal_value = [
+            read_pdu(3, 0, 0), read_pdu(3, 0, 126), read_pdu(4, 0, 0), read_pdu(4, 0, 126), read_pdu(4, 0, 65535),
+            read_pdu(1, 0, 0), read_pdu(1, 0, 2001), read_pdu(2, 0, 0), read_pdu(2, 0, 2001),
+            struct.pack(">BHH", 5, 0, 0x1234),                                        # a coil is 0xFF00 or 0
+            struct.pack(">BHHB", 16, 0, 0, 0),                                        # 0 registers
+            struct.pack(">BHHB", 16, 0, 124, 0),     # 124 registers (248 bytes of them would not fit in a frame)
+            struct.pack(">BHHBHH", 16, 0, 1, 4, 0x4228, 0),                           # byte count 4 for 1 register
+            struct.pack(">BHHB", 15, 0, 0, 0),                                        # 0 coils
+            struct.pack(">BHHB", 15, 0, 1969, 247) + bytes(247),                      # 1969 coils
+            struct.pack(">BHHHHBH", 23, 0, 0, 0, 1, 2, 0),                            # read 0
+            struct.pack(">BHHHHBH", 23, 0, 126, 0, 1, 2, 0),                          # read 126
+            struct.pack(">BHHHHB", 23, 0, 2, 0, 122, 0),                              # write 122
+        ]
+        for i, pdu in enumerate(illegal_value):
+            assert raw.ask(pdu) == bytes((pdu[0] | 0x80, 0x03)), (i, pdu)
+        for fc in (7, 8, 11, 12, 17, 20, 21, 24, 43, 0, 0x41, 0x7F, 0x83, 0xFF):
+            assert raw.ask(bytes((fc, 0, 0, 0, 1))) == bytes(((fc | 0x80) & 0xFF, 0x01)), fc
+        assert raw.ask(bytes((7,)), unit=9) == bytes((0x87, 0x01))           # the function is checked first
+        assert raw.ask(read_pdu(3, 0, 126), unit=9) == bytes((0x83, 0x03))   # then the quantity
+        assert raw.ask(read_pdu(3, 0, 2), unit=9) == bytes((0x83, 0x0B))     # then the unit
+        assert raw.ask(read_pdu(3, 0, 125)) == bytes((0x83, 0x02))           # then the addresses
+        assert raw.ask(read_pdu(3, 65535, 2)) == bytes((0x83, 0x02))         # past 65535
+        assert snapshot(run) == before
+
+        # the same connection still answers: function 23 writes, then reads back what is committed
+        response = raw.ask(struct.pack(">BHHHHBHH", 23, 0, 2, 0, 2, 4, *f32(42.5)))
+        assert response == bytes((23, 4)) + struct.pack(">HH", *f32(42.5))
+        assert run.client.get(["pump.shutoff_head"])["pump.shutoff_head"] == 42.5
+        # function 22, mask write, on pipe.static_head (500 counts = 0x01F4): (0x01F4 & 0xFF00) | (0x58 & 0x00FF)
+        assert raw.ask(struct.pack(">BHHH", 22, 4, 0xFF00, 0x0058)) == struct.pack(">BHHH", 22, 4, 0xFF00, 0x0058)
+        assert run.client.get(["pipe.static_head"])["pipe.static_head"] == pytest.approx(3.44)
+        # two requests in one segment, a write then a read: answered in order, each with its transaction id
+        write = struct.pack(">HHHB", 100, 0, 11, 1) + struct.pack(">BHHBHH", 16, 0, 2, 4, *f32(41.5))
+        read = struct.pack(">HHHB", 200, 0, 6, 1) + read_pdu(3, 0, 2)
+        raw.send(write + read)
+        assert raw._read(12) == struct.pack(">HHHB", 100, 0, 6, 1) + struct.pack(">BHH", 16, 0, 2)
+        assert raw._read(13) == struct.pack(">HHHB", 200, 0, 7, 1) + bytes((3, 4)) + struct.pack(">HH", *f32(41.5))
+        raw.close()
+        assert "refused a write from 127.0.0.1:" in server.output
+        assert "function 16: quantity 124 is outside 1–123 (ILLEGAL DATA VALUE)" in server.output
+        assert "function 3: quantity 126" not in server.output  # refused reads are logged only with -v
+
+
+def test_malformed_frames_close_the_connection(up) -> None:
+    run = up(PUMP)
+    with serving(run, MAPS / "serve.yaml") as (port, server):
+        before = snapshot(run)
+        malformed = {
+            "protocol id 1": struct.pack(">HHHB", 1, 1, 6, 1) + read_pdu(3, 0, 2),
+            "protocol id 65535": struct.pack(">HHHB", 1, 0xFFFF, 6, 1) + read_pdu(3, 0, 2),
+            "length 0": struct.pack(">HHHB", 1, 0, 0, 1),
+            "length 1": struct.pack(">HHHB", 1, 0, 1, 1) + read_pdu(3, 0, 2),
+            "length 255": struct.pack(">HHHB", 1, 0, 255, 1) + bytes(254),
+            "length 65535": struct.pack(">HHHB", 1, 0, 0xFFFF, 1),       # closed at once, not after 64 KiB
+            "function 3 takes a 5-byte PDU; the length says 3": struct.pack(">HHHB", 1, 0, 4, 1) + b"\x03\x00\x00",
+            "function 3 takes a 5-byte PDU; the length says 6": struct.pack(">HHHB", 1, 0, 7, 1)
+                                                                 + read_pdu(3, 0, 2) + b"\x00",
+            "function 16 takes a 10-byte PDU; the length says 8": struct.pack(">HHHB", 1, 0, 9, 1)
+                                                                  + struct.pack(">BHHBH", 16, 0, 2, 4, 0x4228),
+            "function 23 takes at least 10 bytes": struct.pack(">HHHB", 1, 0, 5, 1) + b"\x17\x00\x00\x00",
+        }
+        for why, data in malformed.items():
+            raw = Raw(port)
+            raw.send(data)
+            assert raw.closed(), why
+            raw.close()
+            assert re.search(r"closed the connection from 127\.0\.0\.1:\d+: a malformed frame \(.*"
+                             + re.escape(why), server.output) or server.wait_for(re.escape(why), timeout=5), why
+        # a frame cut short by the client's end is not answered either
+        raw = Raw(port)
+        raw.send(struct.pack(">HHHB", 1, 0, 6, 1) + b"\x03\x00")
+        raw.sock.shutdown(socket.SHUT_WR)
+        assert raw.closed()
+        raw.close()
+        server.wait_for(r"the connection from 127\.0\.0\.1:\d+ closed in the middle of a frame")
+        # and the bridge serves the next client as before; nothing changed
+        raw = Raw(port)
+        assert raw.ask(read_pdu(3, 0, 2)) == bytes((3, 4)) + struct.pack(">HH", *f32(40.0))
+        raw.close()
+        assert snapshot(run) == before
+
+
+def limits_map(tmp_path: Path, server_settings: str) -> Path:
+    path = tmp_path / "serve_limits.yaml"
+    path.write_text((MAPS / "serve.yaml").read_text() + f"server: {{{server_settings}}}\n")
+    return path
+
+
+def test_idle_connections_time_out_and_their_number_is_bounded(up, tmp_path: Path) -> None:
+    run = up(PUMP)
+    with serving(run, limits_map(tmp_path, "idle_timeout: 1 s, max_connections: 3")) as (port, server):
+        assert "up to 3 connections, idle ones closed after 1 s" in server.output
+        held = [Raw(port) for _ in range(3)]
+        for raw in held:
+            assert raw.ask(read_pdu(4, 0, 2))[:2] == b"\x04\x04"
+        extra = Raw(port)  # the fourth: accepted by the kernel, closed by the bridge at once
+        extra.send(struct.pack(">HHHB", 1, 0, 6, 1) + read_pdu(4, 0, 2))
+        assert extra.closed()
+        extra.close()
+        server.wait_for(r"refused a connection from 127\.0\.0\.1:\d+: 3 connections are open, the most "
+                        r"server\.max_connections allows")
+        mark = len(server.lines)
+        held.pop().close()
+        server.wait_for(r"accepting connections again \(2 open; refused 1 meanwhile\)", start=mark)
+        held.append(Raw(port))
+        assert held[-1].ask(read_pdu(4, 0, 2))[:2] == b"\x04\x04"
+
+        # an idle connection is closed after idle_timeout; one that stops in the middle of a frame too
+        for raw in held:
+            raw.close()
+        idle, partial = Raw(port), Raw(port)
+        partial.send(b"\x00\x01\x00")
+        started = time.monotonic()
+        assert idle.closed() and partial.closed()
+        assert time.monotonic() - started >= 0.9
+        assert len(re.findall(r"no complete frame in 1 s \(server\.idle_timeout\)", server.output)) >= 2
+        idle.close()
+        partial.close()
+        # a connection that keeps asking is not idle
+        busy = Raw(port)
+        deadline = time.monotonic() + 1.5
+        while time.monotonic() < deadline:
+            assert busy.ask(read_pdu(4, 0, 2))[:2] == b"\x04\x04"
+        busy.close()
+
+
+def test_200_idle_connections_do_not_hold_up_a_propagation(up) -> None:
+    run = up(PUMP)
+    with serving(run, MAPS / "serve.yaml") as (port, server):
+        idle = [Raw(port, timeout=30) for _ in range(200)]  # connected, and silent
+        try:
+            with ModbusTcpClient("127.0.0.1", port=port) as c:  # the client's normal timeout (3 s)
+                head = run.client.head()
+                assert not c.write_registers(0, f32(41.0), device_id=1).isError()
+                assert run.client.head() == head + 1
+                assert as_f32(c.read_holding_registers(0, count=2, device_id=1).registers) == 41.0
+            for raw in idle:  # every one of the 200 was held open, and is answered
+                assert raw.ask(read_pdu(3, 0, 2)) == bytes((3, 4)) + struct.pack(">HH", *f32(41.0))
+        finally:
+            for raw in idle:
+                raw.close()
 
 
 def test_server_with_mbpoll(up) -> None:

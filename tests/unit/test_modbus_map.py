@@ -74,6 +74,7 @@ def test_the_pump_example_map_loads_and_fits_the_pump_project() -> None:
     assert by_path["pipe.resistance"].may_write("127.0.0.1") and not by_path["pipe.resistance"].may_write("10.0.0.2")
     assert by_path["pump.curve"].may_write("10.0.0.2")
     assert regmap.stage_timeout == 2.0 and regmap.server.port == 5020
+    assert regmap.server.idle_timeout == 60.0 and regmap.server.max_connections == 256  # the defaults
 
 
 def test_a_full_map_with_every_table(tmp_path: Path) -> None:
@@ -82,6 +83,7 @@ def test_a_full_map_with_every_table(tmp_path: Path) -> None:
         stage_timeout: 500 ms
         write: [127.0.0.1, 10.1.0.0/16]
         device: {host: plc.local, port: 1502, interval: 0.25, timeout: 2 s}
+        server: {port: 1503, idle_timeout: 500 ms, max_connections: 3}
         units:
           2:
             coils:
@@ -96,6 +98,8 @@ def test_a_full_map_with_every_table(tmp_path: Path) -> None:
             input_registers: []
     """))
     assert regmap.stage_timeout == 0.5
+    assert (regmap.server.host, regmap.server.port, regmap.server.idle_timeout, regmap.server.max_connections) == \
+        ("127.0.0.1", 1503, 0.5, 3)
     assert (regmap.device.host, regmap.device.port, regmap.device.interval, regmap.device.timeout) == \
         ("plc.local", 1502, 0.25, 2.0)
     assert regmap.units == (1, 2)
@@ -190,6 +194,19 @@ def test_a_full_map_with_every_table(tmp_path: Path) -> None:
         stage_timeout: 3 m
         units: {1: {coils: []}}
      """, "1: stage_timeout: expected a duration such as 2 s or 500 ms, got '3 m'"),
+    ("""
+        server: {idle_timeout: 0}
+        units: {1: {coils: []}}
+     """, "1: server.idle_timeout: expected a positive duration such as 2 s or 500 ms, got '0'"),
+    ("""
+        server: {max_connections: 0}
+        units: {1: {coils: []}}
+     """, "1: server.max_connections: 0 is outside 1–10000"),
+    ("""
+        server: {max_clients: 5}
+        units: {1: {coils: []}}
+     """, "1: server: unknown key max_clients (did you mean max_connections?); expected host, port, idle_timeout, "
+          "max_connections"),
     ("""
         units:
           1:
