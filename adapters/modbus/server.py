@@ -31,7 +31,8 @@ The half-write rule
     staged word that waits longer is dropped — a lone half is never applied —
     and reads keep showing the committed value until the pair is complete.  A
     refused write drops the staged words, from its host, of every entry it
-    touched: a refused pair leaves nothing behind to combine with.
+    touched: a refused pair leaves nothing behind to combine with; so does a
+    write of the whole value, which supersedes the half staged before it.
 
 Connections
     At most ``server.max_connections`` at once (256 by default); beyond that a
@@ -398,6 +399,8 @@ class BridgeServer:
                 if len(words) < e.size:
                     staged[key] = (e, _Staged(host, words, now))
                     continue
+            elif key in self._staged and self._staged[key].host == host:
+                consumed.append(key)  # written whole: the host's half staged before is superseded
             changes[e.path] = self._value(e, e.encoding.decode([words[i] for i in range(e.size)]))
         if changes:
             author = f"modbus:{host}:{port}"

@@ -230,6 +230,14 @@ def test_a_refused_pair_leaves_no_half_behind(up) -> None:
         assert run.client.head() == before[0] + 1
         assert run.client.get(["pump.curve"])["pump.curve"] == 2.0 ** -15
 
+        # a whole write supersedes a half staged before it: a lone half after it is staged, not combined
+        before = snapshot(run)
+        assert not c.write_register(0, f32(30.0)[0], device_id=1).isError()   # staged high half of 30 m
+        assert not c.write_registers(0, f32(45.0), device_id=1).isError()      # whole: 45 m committed
+        assert not c.write_register(1, f32(30.0)[1], device_id=1).isError()    # staged; 30 m is never applied
+        assert run.client.head() == before[0] + 1
+        assert run.client.get(["pump.shutoff_head"])["pump.shutoff_head"] == 45.0
+
         # a write refused for its address drops the half it touched too: 16 on registers 3-4 where 4 is
         # pipe.static_head in bounds but 3 completes nothing; then 5 is read-only for this client
         before = snapshot(run)
