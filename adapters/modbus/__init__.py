@@ -7,8 +7,9 @@
 - :class:`Poller` reads a Modbus TCP device and pushes its values into the
   project (``loom modbus poll MAP``).
 
-The map loads without pymodbus; :class:`BridgeServer` and :class:`Poller` import
-it when first used, so ``import loom.adapters.modbus`` stays light.
+Neither the map nor :class:`BridgeServer` (asyncio's own Modbus TCP, checked by
+``_frame``) needs pymodbus; :class:`Poller` imports its client when first used,
+so ``import loom.adapters.modbus`` stays light.
 """
 
 from __future__ import annotations
