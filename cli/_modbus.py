@@ -50,8 +50,7 @@ def register(subparsers: Any) -> None:
 
 def _setup(args: argparse.Namespace, regmap: RegisterMap | None = None) -> tuple[RegisterMap, Any, dict[str, Any]]:
     """The map, a solver client and the checked specs; LoomError (one line) on any problem."""
-    from ._up import solver_address
-    from loom.client import SolverClient
+    from ._up import service_client
 
     if args.func is cmd_poll:  # the server is asyncio's own; the poller is pymodbus's client
         try:
@@ -59,7 +58,7 @@ def _setup(args: argparse.Namespace, regmap: RegisterMap | None = None) -> tuple
         except ImportError as exc:
             raise LoomError("pymodbus is not installed (pip install 'loom[modbus]')") from exc
     regmap = regmap or load_map(args.map)
-    client = SolverClient(solver_address(args))
+    client = service_client(args, "modbus")  # in a secured project the bridge acts as `modbus`
     try:
         specs = regmap.check(client.describe(), mode="serve" if args.func is cmd_serve else "poll")
     except LoomError:

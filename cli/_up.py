@@ -90,6 +90,25 @@ def solver_address(args, creds: Credentials | None = None) -> str:  # noqa: ANN0
     return data["solver"]
 
 
+def service_client(args, identity: str, **kw: Any) -> SolverClient:  # noqa: ANN001
+    """A client of the solver for a service the CLI runs (the Modbus bridge): in a secured project `loom up` runs,
+    with a certificate of its own (``identity``, issued if missing) on the solver's mutual-TLS port."""
+    data = read_run_file(run_dir(args)) or {}
+    security = data.get("security")
+    if not security or getattr(args, "solver", None) or os.environ.get("LOOM_SOLVER") or \
+            getattr(args, "tls_cert", "") or os.environ.get("LOOM_TLS_CERT"):
+        return solver_client(args, **kw)
+    from loom import pki
+    from loom.client import SolverClient
+
+    folder = Path(security["dir"])
+    files = pki.paths(folder, identity)
+    if not files.cert.exists():
+        pki.issue(folder, identity)
+    creds = Credentials(ca=str(files.ca), cert=str(files.cert), key=str(files.key))
+    return SolverClient(solver_address(args, creds), credentials=creds, server_name=security["solver_name"], **kw)
+
+
 def solver_client(args, **kw: Any) -> SolverClient:  # noqa: ANN001
     """A client of the solver the command line means, with its credentials."""
     from loom.client import SolverClient

@@ -347,6 +347,8 @@ class SolverClient:
         """``credentials``: the project CA and a token or certificate, for a secured project (None: plaintext)."""
         self.address = address
         self.timeout = timeout
+        self.credentials = credentials
+        self.server_name = server_name
         self._channel = channel(address, credentials, server_name=server_name)
         self._stub = solver_pb2_grpc.SolverServiceStub(self._channel)
         self._project: ProjectInfo | None = None
@@ -354,6 +356,11 @@ class SolverClient:
 
     def __enter__(self) -> SolverClient:
         return self
+
+    def another(self) -> SolverClient:
+        """A client of the same solver with the same credentials, on a channel of its own."""
+        return SolverClient(self.address, timeout=self.timeout, credentials=self.credentials,
+                            server_name=self.server_name)
 
     def __exit__(self, *exc: object) -> None:
         self.close()

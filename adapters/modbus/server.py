@@ -144,7 +144,7 @@ class BridgeServer:
             raise LoomError(f"cannot listen on {self.host}:{self.port}: {exc.strerror or exc}") from exc
         bound = self._server.sockets[0].getsockname()
         self.port = int(bound[1])
-        self._watcher = SolverClient(self.client.address)
+        self._watcher = self.client.another()
         self._thread = threading.Thread(target=self._watch, args=(revision,), name="loom-modbus-watch", daemon=True)
         self._thread.start()
         return self.host, self.port
@@ -405,7 +405,8 @@ class BridgeServer:
         if changes:
             author = f"modbus:{host}:{port}"
             try:
-                result = await asyncio.to_thread(self.client.propagate, changes, author=author)
+                result = await asyncio.to_thread(self.client.propagate, changes, author=author,
+                                                   message=f"written over Modbus TCP by {host}:{port}")
             except ValidationError as exc:
                 raise Refused(Exc.ILLEGAL_DATA_VALUE, exc.message) from exc
             except LoomError as exc:

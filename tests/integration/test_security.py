@@ -74,7 +74,7 @@ def _head(running, token: str) -> tuple[int, float]:  # noqa: ANN001
 
 
 def test_loom_up_issues_every_child_a_certificate_with_a_private_key(secured) -> None:  # noqa: ANN001
-    names = {c.name for c in pki.listing(secured.security_dir)} - {"evolution"}  # another test issues that one
+    names = {c.name for c in pki.listing(secured.security_dir)} - {"evolution", "modbus"}  # other tests issue those
     assert names == {"solver", "pump", "pipe"}
     for name in names:
         key = pki.paths(secured.security_dir, name).key
@@ -302,3 +302,30 @@ def _evolve_as(run, token: str):  # noqa: ANN001, ANN202
     def call(*args: str) -> subprocess.CompletedProcess[str]:
         return run.loom("evolve", *args, env={"LOOM_TOKEN": token})
     return call
+
+
+def test_the_modbus_bridge_writes_as_its_own_identity_within_its_grant(secured) -> None:  # noqa: ANN001
+    from pymodbus.client import ModbusTcpClient
+
+    from .test_modbus import Process, f32
+
+    viewer = _token(secured, "erin", "viewer")
+    bridge = Process([sys.executable, "-m", "loom", "modbus", "serve", str(EXAMPLES / "pump" / "modbus.yaml"),
+                      "--port", "0"], env=cli_env(secured.run_dir))
+    try:
+        port = int(bridge.wait_for(r"serving Modbus TCP on 127\.0\.0\.1:(\d+)").group(1))
+        with ModbusTcpClient("127.0.0.1", port=port) as modbus:
+            head, _ = _head(secured, viewer)
+            assert not modbus.write_registers(0, f32(41.0), device_id=1).isError()  # pump.shutoff_head: granted
+            assert _head(secured, viewer) == (head + 1, 41.0)
+            with _as(secured, viewer) as client:
+                record = client.log(limit=1)[0]
+            assert record.author == "modbus" and record.message.startswith("written over Modbus TCP by 127.0.0.1:")
+            # pipe.static_head is in the map but not in the bridge's grant: refused, as a Modbus exception
+            refused = modbus.write_register(4, 550, device_id=1)
+            assert refused.isError()
+            assert _head(secured, viewer) == (head + 1, 41.0)
+        bridge.wait_for(r"may not write pipe\.static_head")
+    finally:
+        assert bridge.stop() == 0, bridge.output
+    assert pki.paths(secured.security_dir, "modbus").cert.exists()

@@ -18,3 +18,4 @@ security:
     operator: {write: [pump.*, pipe.*], revert: true}
   grants:
     evolution: viewer
+    modbus: {write: [pump.shutoff_head, pump.curve]}   # the Modbus bridge acts as itself
