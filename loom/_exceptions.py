@@ -10,6 +10,7 @@
     ├── ConvergenceError    a coupled loop did not converge
     ├── DrivenValueError    a connection drives an input outside what its spec allows
     ├── JournalError        the journal cannot be used or cannot record (not a journal, disk full)
+    │   └── JournalLocked       another process holds the journal for writing (a second solver)
     ├── IncompatibleModel   a model came back with an interface the project cannot bind
     ├── Unauthenticated     a call to a secured service carries no identity it can verify
     ├── PermissionDenied    an identity may not do what it asked
@@ -101,6 +102,12 @@ class JournalError(LoomError):
     """The journal file cannot be used (not a journal, a newer schema, corrupt) or cannot record."""
 
     reason = "JOURNAL_FAILED"
+
+
+class JournalLocked(JournalError):
+    """Another process (a solver) holds the journal for writing; the message says who, where and since when."""
+
+    reason = "JOURNAL_LOCKED"
 
 
 class DrivenValueError(LoomError):

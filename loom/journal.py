@@ -35,11 +35,15 @@ maintenance from a shell.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
+import os
 import re
+import socket
 import sqlite3
 import threading
+import time
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -48,7 +52,7 @@ from types import TracebackType
 from typing import Any
 
 from . import _blobstore
-from ._exceptions import ConflictError, JournalError, NotFoundError, ValidationError
+from ._exceptions import ConflictError, JournalError, JournalLocked, NotFoundError, ValidationError
 from ._journal_encoding import EncodingError, decode, encode
 from .types import Blob, ValueType
 from .values import same
@@ -58,6 +62,10 @@ from .values import same
 SCHEMA_VERSION = 2
 #: How long a connection waits for another process's write lock, in milliseconds.
 BUSY_TIMEOUT_MS = 10_000
+#: The writer's lock beside the journal: ``journal.sqlite3`` -> ``journal.sqlite3.lock``.
+LOCK_SUFFIX = ".lock"
+#: Seconds an exclusive opener retries the lock (a :func:`holder` probe holds it shared for an instant).
+LOCK_WAIT = 1.0
 _EMPTY_SHA256 = hashlib.sha256(b"").hexdigest()
 _WHO = "journal"
 #: Stored as an old value: "the same as this path's previous new value" (never a value itself).
@@ -437,6 +445,115 @@ def _timestamp(text: str) -> datetime:
     return datetime.fromisoformat(text)
 
 
+# -- the writer's lock -------------------------------------------------------------
+@dataclass(frozen=True)
+class Holder:
+    """Who holds a journal for writing: a process on a host, since when, and the address it serves ("" until known)."""
+
+    pid: int
+    host: str
+    since: datetime
+    address: str = ""
+
+    def describe(self) -> str:
+        """"pid 4242 on host build-2 since 2025-03-01 14:02:11 UTC, serving 127.0.0.1:50051"."""
+        serving = f", serving {self.address}" if self.address else ""
+        return f"pid {self.pid} on host {self.host} since {self.since:%Y-%m-%d %H:%M:%S} UTC{serving}"
+
+    def to_json(self) -> str:
+        return json.dumps({"pid": self.pid, "host": self.host, "since": self.since.isoformat(),
+                           "address": self.address})
+
+    @classmethod
+    def from_json(cls, text: str) -> Holder | None:
+        try:
+            data = json.loads(text)
+            return cls(int(data["pid"]), str(data["host"]), datetime.fromisoformat(data["since"]),
+                       str(data.get("address", "")))
+        except (ValueError, KeyError, TypeError):
+            return None
+
+
+def lock_path(path: Path | str) -> Path:
+    """The lock file beside the journal at ``path``."""
+    path = Path(path)
+    return path.with_name(path.name + LOCK_SUFFIX)
+
+
+def holder(path: Path | str) -> Holder | None:
+    """Who holds the journal at ``path`` for writing; None if nobody does.
+
+    A probe: it takes the lock shared for an instant (an exclusive opener retries
+    for :data:`LOCK_WAIT`) and creates nothing.  A holder that has not written its
+    record yet is reported with pid 0.
+    """
+    try:
+        fd = os.open(lock_path(path), os.O_RDONLY)
+    except FileNotFoundError:
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return _read_holder(fd)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return None
+    finally:
+        os.close(fd)
+
+
+def _read_holder(fd: int) -> Holder:
+    text = os.pread(fd, 4096, 0).decode(errors="replace")
+    return Holder.from_json(text) or Holder(0, "unknown", datetime.fromtimestamp(0, timezone.utc))
+
+
+def _locked(path: Path, found: Holder) -> JournalLocked:
+    who = found.describe() if found.pid else "a process that has not recorded itself yet"
+    return JournalLocked(
+        f"{_WHO}: {path} is held for writing by another solver: {who} (lock {lock_path(path)}); "
+        f"stop that one first (`loom down` where it was started)",
+        metadata={"path": str(path), "pid": str(found.pid), "host": found.host,
+                  "since": found.since.isoformat(), "address": found.address})
+
+
+class _WriterLock:
+    """An exclusive ``flock`` on the lock file beside the journal, held until :meth:`release` (or the process dies:
+    the kernel drops it), and a record of the holder in that file."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = lock_path(path)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)  # not inherited by children (PEP 446)
+        deadline = time.monotonic() + LOCK_WAIT
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() > deadline:
+                    found = _read_holder(fd)
+                    os.close(fd)
+                    raise _locked(path, found) from None
+                time.sleep(0.02)
+        self.fd = fd
+        self.holder = Holder(os.getpid(), socket.gethostname(), datetime.now(timezone.utc).replace(microsecond=0))
+        self._write()
+
+    def announce(self, address: str) -> None:
+        self.holder = Holder(self.holder.pid, self.holder.host, self.holder.since, address)
+        self._write()
+
+    def _write(self) -> None:
+        data = self.holder.to_json().encode()
+        os.ftruncate(self.fd, 0)
+        os.pwrite(self.fd, data, 0)
+        os.fsync(self.fd)
+
+    def release(self) -> None:
+        os.ftruncate(self.fd, 0)  # no stale record for the next reader
+        fcntl.flock(self.fd, fcntl.LOCK_UN)
+        os.close(self.fd)
+
+
 # -- model stamps ----------------------------------------------------------------
 @dataclass(frozen=True)
 class _Stamps:
@@ -503,18 +620,25 @@ class Journal:
     connection inside a read transaction, so it sees a consistent snapshot.
     The path must be a file; its parent directories are created.  A schema-1
     file is migrated to schema 2 when opened, in one transaction.
+
+    ``exclusive=True`` opens it as its one writer (the solver does): it holds an
+    ``flock`` on ``<path>.lock`` until :meth:`close` or its process dies, records
+    itself there (pid, host, since when; :meth:`announce` adds the address it
+    serves), and raises :class:`JournalLocked` naming the holder if another
+    process holds it.  Other openers (``loom journal``, readers) do not take it.
     """
 
-    def __init__(self, path: Path | str) -> None:
+    def __init__(self, path: Path | str, *, exclusive: bool = False) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._writer_lock = _WriterLock(self.path) if exclusive else None
         self._lock = threading.Lock()
         self._local = threading.local()
         self._connections: list[sqlite3.Connection] = []
         self._closed = False
         self._stamps: _Stamps | None = None
-        self._writer = self._connect()
         try:
+            self._writer = self._connect()
             self._create_or_check_schema()
         except BaseException:
             self.close()
@@ -594,12 +718,26 @@ class Journal:
             conn.execute("PRAGMA foreign_keys = ON")
 
     def close(self) -> None:
-        """Close every connection; the journal cannot be used afterwards."""
+        """Close every connection (and give up the writer's lock); the journal cannot be used afterwards."""
         with self._lock:
             self._closed = True
             for conn in self._connections:
                 conn.close()
             self._connections.clear()
+            if self._writer_lock is not None:
+                self._writer_lock.release()
+                self._writer_lock = None
+
+    @property
+    def holder(self) -> Holder | None:
+        """This journal's record as the writer (``exclusive=True``), else None."""
+        return self._writer_lock.holder if self._writer_lock is not None else None
+
+    def announce(self, address: str) -> None:
+        """Record in the lock file the address the writer serves, for whoever finds the journal held."""
+        if self._writer_lock is None:
+            raise JournalError(f"{_WHO}: {self.path} was not opened exclusive; it holds no lock to record in")
+        self._writer_lock.announce(address)
 
     def __enter__(self) -> Journal:
         return self
