@@ -265,6 +265,19 @@ def connect(project_path: str | Path | Project, addresses: Mapping[str, Sequence
     project = project_path if isinstance(project_path, Project) else load_project(project_path)
     if state_dir:
         project = dataclasses.replace(project, state_dir=Path(state_dir).resolve())
+    project.state_dir.mkdir(parents=True, exist_ok=True)
+    # the one writer: first, so that a second solver on this journal fails at once, naming the one that holds it
+    journal = Journal(project.state_dir / "journal.sqlite3", exclusive=True)
+    try:
+        return _bind(project, addresses, journal, timeout, credentials)
+    except BaseException:
+        journal.close()
+        raise
+
+
+def _bind(project: Project, addresses: Mapping[str, Sequence[str]], journal: Journal, timeout: float,
+          credentials: Credentials | None) -> tuple[Engine, dict[str, ModelClient]]:
+    """Reach every model of ``project`` and bind it against their interfaces, over the opened ``journal``."""
     clients: dict[str, ModelClient] = {}
     for name, decl in project.models.items():
         served = list(addresses.get(name) or ([decl.address] if decl.address else []))
@@ -286,14 +299,11 @@ def connect(project_path: str | Path | Project, addresses: Mapping[str, Sequence
                         c.close()
                     raise
                 time.sleep(0.1)
-    project.state_dir.mkdir(parents=True, exist_ok=True)
-    journal = Journal(project.state_dir / "journal.sqlite3")
     try:
         bound = bind(project, interfaces)
     except LoomError as exc:
         error = explain_unbindable(journal, interfaces, {n: getattr(c, "address", "") for n, c in clients.items()},
                                    exc)
-        journal.close()
         for c in clients.values():
             c.close()
         raise error from exc
@@ -420,6 +430,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         served = build_server(engine, address=f"{args.host}:{args.port}", workers=args.workers, security=security,
                               insecure=args.insecure, health_port=args.health_port, token_port=args.token_port)
         watch_models(engine, served.health)
+        engine.journal.announce(f"{args.host}:{served.port}")  # for whoever finds the journal held
     except (LoomError, OSError) as exc:
         print(f"loom-solver: {exc}", file=sys.stderr)
         return 2
