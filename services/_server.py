@@ -232,8 +232,8 @@ def create_server(
     if token_port >= 0 and (security is None or not security.tokens):
         raise LoomError("--token-port needs TLS and a token store (--tokens)")
     interceptors = [security.guard()] if security is not None else []
-    server = grpc.server(futures.ThreadPoolExecutor(max_workers=workers), options=CHANNEL_OPTIONS,
-                         interceptors=interceptors)
+    server = grpc.server(futures.ThreadPoolExecutor(max_workers=workers),
+                         options=[*CHANNEL_OPTIONS, ("grpc.so_reuseport", 0)], interceptors=interceptors)
     names = list(register(server))
     health_servicer = health.HealthServicer()
     health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
