@@ -6,6 +6,14 @@ the models' addresses, writes a run file describing what runs where, restarts
 any child that dies (on the same port, so addresses stay valid), and on SIGTERM
 stops every child gracefully — SIGTERM, a grace period, then SIGKILL.
 
+Its children die with it, however it dies: each is started with a parent-death
+signal (SIGTERM from the kernel when the launcher's main thread exits).  Each
+child's pid is in ``pids/NAME.pid`` in the run folder from the moment it is
+spawned, so that :func:`leftovers` finds any that outlived the launcher all the
+same (a child stuck in a model's evaluate), and :func:`stop_leftovers` stops them
+— each pid checked to be that run's service first.  A child that keeps dying is
+given up after MAX_RESTARTS in RESTART_WINDOW; its ``state`` in the run file says so.
+
     python -m loom.services.launcher PROJECT --run-dir .loom --solver-port 50051
 """
 
@@ -39,6 +47,10 @@ RESTART_WINDOW = 60.0
 GRACE = 5.0
 #: What runs where, for `loom status` and every other command: in the run folder.
 RUN_FILE = "up.json"
+#: The folder of the run folder holding each child's pid file, NAME.pid, written as it is spawned.
+PIDS = "pids"
+#: A child's ``state`` while it serves.
+RUNNING = "running"
 
 
 @dataclass
@@ -56,6 +68,8 @@ class Child:
     #: A secured project's: the plaintext health-only port, and the solver's token port (0: none).
     health_port: int = 0
     token_port: int = 0
+    #: RUNNING, "restarting", or why the launcher gave up on it (for `loom status`).
+    state: str = RUNNING
 
     @property
     def address(self) -> str:
@@ -80,9 +94,14 @@ class Launcher:
         self.stopping = threading.Event()
         (run_dir / "logs").mkdir(parents=True, exist_ok=True)
         (run_dir / "ports").mkdir(parents=True, exist_ok=True)
+        (run_dir / PIDS).mkdir(parents=True, exist_ok=True)
 
     def _spawn(self, child: Child) -> supervisor.Process:
-        """Start ``child`` on its port (0 the first time: any); it serves once its port file appears."""
+        """Start ``child`` on its port (0 the first time: any); it serves once its port file appears.
+
+        It dies with this launcher (``die_with_parent``: spawn from the main thread only), and its pid
+        is on disk at once, for :func:`leftovers`.
+        """
         argv = list(child.argv)
         if self.security is not None:  # the same ports again after a restart, as the main port
             argv += ["--health-port", str(child.health_port)]
@@ -90,7 +109,8 @@ class Launcher:
                 argv += ["--token-port", str(child.token_port)]
         process = supervisor.start(child.name, argv, port=child.port,
                                    port_file=self.run_dir / "ports" / f"{child.name}.port",
-                                   log=self.run_dir / "logs" / f"{child.name}.log")
+                                   log=self.run_dir / "logs" / f"{child.name}.log", die_with_parent=True)
+        _write_atomically(self.run_dir / PIDS / f"{child.name}.pid", f"{process.pid}\n")
         child.log = str(process.log)
         child.pid = process.pid
         self.procs[child.name] = process.proc
@@ -163,9 +183,7 @@ class Launcher:
                 "solver_name": self.security.solver,
                 "solver_token": f"127.0.0.1:{solver.token_port}" if solver and solver.token_port else "",
             }
-        tmp = self.run_dir / f"{RUN_FILE}.tmp"
-        tmp.write_text(json.dumps(data, indent=2))
-        os.replace(tmp, self.run_dir / RUN_FILE)
+        _write_atomically(self.run_dir / RUN_FILE, json.dumps(data, indent=2))
 
     def supervise(self) -> None:
         while not self.stopping.wait(POLL_SECONDS):
@@ -175,15 +193,20 @@ class Launcher:
                 child = self.children[name]
                 now = time.monotonic()
                 child.restarts = [t for t in child.restarts if now - t < RESTART_WINDOW] + [now]
+                if len(child.restarts) > MAX_RESTARTS:
+                    child.restarts.pop()  # this death is not restarted
+                    child.state = (f"gave up after {MAX_RESTARTS} restarts in {RESTART_WINDOW:g} s: "
+                                   f"see {child.log}")
+                    print(f"launcher: {name} exited with code {proc.returncode}; {child.state}", flush=True)
+                    del self.procs[name]
+                    self.write_run_file()
+                    continue
                 print(f"launcher: {name} exited with code {proc.returncode}; restarting on port {child.port}",
                       flush=True)
-                if len(child.restarts) > MAX_RESTARTS:
-                    print(f"launcher: {name} restarted {MAX_RESTARTS} times in {RESTART_WINDOW:g} s; giving up",
-                          flush=True)
-                    del self.procs[name]
-                    continue
+                child.state = "restarting"
                 try:
                     self._await([(child, self._spawn(child))])
+                    child.state = RUNNING
                 except LoomError as exc:
                     print(f"launcher: {exc}", flush=True)
                 self.write_run_file()
@@ -193,11 +216,79 @@ class Launcher:
         self.stopping.set()
         self._terminate([p for n, p in self.procs.items() if n == "solver"])
         self._terminate([p for n, p in self.procs.items() if n != "solver"])
+        for name in self.children:
+            (self.run_dir / PIDS / f"{name}.pid").unlink(missing_ok=True)
         (self.run_dir / RUN_FILE).unlink(missing_ok=True)
 
     @staticmethod
     def _terminate(procs: list[subprocess.Popen]) -> None:
         supervisor.stop_processes(procs, GRACE + 2)
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    tmp = path.with_name(f"{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+# -- what an earlier launcher left behind -----------------------------------------
+@dataclass(frozen=True)
+class Leftover:
+    """A service of an earlier launcher in a run folder, still alive: its name in the run, pid, and address."""
+
+    name: str
+    pid: int
+    address: str
+
+    def describe(self) -> str:
+        return f"{self.name} (pid {self.pid}{', ' + self.address if self.address else ''})"
+
+
+def leftovers(run_dir: Path) -> list[Leftover]:
+    """The children of a launcher in ``run_dir`` still alive, from their pid files; [] if none.
+
+    Each pid is checked to be a Loom service announcing its port in this run
+    folder's ``ports/NAME.port`` (:func:`supervisor.is_service`).  Call it when no
+    launcher runs there: a running launcher's children are not left over.
+    """
+    found = []
+    for pid_file in sorted((run_dir / PIDS).glob("*.pid")):
+        name = pid_file.stem
+        try:
+            pid = int(pid_file.read_text().strip())
+        except (OSError, ValueError):
+            continue
+        port_file = run_dir / "ports" / f"{name}.port"
+        if supervisor.is_service(pid, "--port-file", port_file):
+            port = supervisor.read_port(port_file)
+            found.append(Leftover(name, pid, f"127.0.0.1:{port}" if port else ""))
+    return found
+
+
+def stop_leftovers(run_dir: Path, found: Sequence[Leftover], timeout: float = GRACE + 2) -> list[Leftover]:
+    """SIGTERM every leftover, wait up to ``timeout`` for all, SIGKILL the rest; the ones that would not die at all.
+
+    Each is checked again before every signal (its pid may have been reused once
+    it exited).  The pid files of the ones gone are removed.
+    """
+    def still(item: Leftover) -> bool:
+        return supervisor.is_service(item.pid, "--port-file", run_dir / "ports" / f"{item.name}.port")
+
+    for signum, wait in ((signal.SIGTERM, timeout), (signal.SIGKILL, timeout)):
+        for item in found:
+            if still(item):
+                try:
+                    os.kill(item.pid, signum)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + wait
+        while any(still(item) for item in found) and time.monotonic() < deadline:
+            time.sleep(supervisor.POLL)
+    remaining = [item for item in found if still(item)]
+    for item in found:
+        if item not in remaining:
+            (run_dir / PIDS / f"{item.name}.pid").unlink(missing_ok=True)
+    return remaining
 
 
 def main(argv: Sequence[str] | None = None) -> int:

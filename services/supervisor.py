@@ -6,16 +6,24 @@ log file and :meth:`Process.wait_serving` waits for that file, failing with the
 log's last lines if the process exits first or does not serve in time.  The
 launcher behind ``loom up``, ``loom evolve serve``, the integration tests and
 the benchmarks all start services this way.
+
+A service started with ``die_with_parent=True`` gets SIGTERM from the kernel when
+the thread that started it exits (Linux ``prctl(PR_SET_PDEATHSIG)``, set in the
+child between fork and exec), so a launcher that is SIGKILLed leaves no orphans.
+:func:`is_service` tells whether a pid is still a Loom service of a given run (its
+command line names the run's port file), so that nothing else is ever killed for one.
 """
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import subprocess
+import sys
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,7 +33,8 @@ from loom._exceptions import LoomError
 START_TIMEOUT = 120.0
 #: Seconds a service gets to stop after SIGTERM before it is killed.
 STOP_TIMEOUT = 10.0
-_POLL = 0.02
+#: Seconds between looks at a process or file being waited for.
+POLL = 0.02
 
 
 def alive(pid: int) -> bool:
@@ -78,7 +87,7 @@ class Process:
             if time.monotonic() > deadline:
                 self.proc.kill()
                 raise LoomError(f"{self.name} did not start within {timeout:g} s; see {self.log}")
-            (stopping or threading.Event()).wait(_POLL)
+            (stopping or threading.Event()).wait(POLL)
 
     def stop(self, timeout: float = STOP_TIMEOUT) -> int:
         """SIGTERM, wait up to ``timeout``, then SIGKILL; the exit code."""
@@ -96,11 +105,14 @@ def read_port(port_file: Path) -> int | None:
 
 def start(name: str, argv: Sequence[str], *, port_file: Path, log: Path, port: int = 0,
           env: Mapping[str, str] | None = None, cwd: str | Path | None = None,
-          new_session: bool = False) -> Process:
+          new_session: bool = False, die_with_parent: bool = False) -> Process:
     """Spawn a Loom service ``argv`` told to bind ``port`` (0: any) and announce it in ``port_file``.
 
     Its output goes to ``log`` (appended).  ``new_session`` detaches it from the
     caller's terminal and process group (a launcher that must outlive ``loom up``).
+    ``die_with_parent`` has the kernel SIGTERM it when the calling thread exits,
+    however that happens (Linux only; elsewhere it is ignored): call from a thread
+    that lives as long as the service should, such as the launcher's main thread.
     """
     port_file.parent.mkdir(parents=True, exist_ok=True)
     log.parent.mkdir(parents=True, exist_ok=True)
@@ -109,8 +121,59 @@ def start(name: str, argv: Sequence[str], *, port_file: Path, log: Path, port: i
     with open(log, "ab") as out:
         proc = subprocess.Popen(full, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 env={**(env if env is not None else os.environ), "PYTHONUNBUFFERED": "1"},
-                                cwd=cwd, start_new_session=new_session)
+                                cwd=cwd, start_new_session=new_session,
+                                preexec_fn=_parent_death_signal() if die_with_parent else None)
     return Process(name, proc, port_file, log)
+
+
+#: prctl(2) option: the signal the calling process gets when its parent (thread) dies.
+_PR_SET_PDEATHSIG = 1
+
+
+def _parent_death_signal(signum: int = signal.SIGTERM) -> Callable[[], None] | None:
+    """A ``preexec_fn`` that asks the kernel to send ``signum`` to the child when its parent dies; None off Linux.
+
+    The signal survives exec.  prctl is looked up here, in the parent: the child,
+    between fork and exec, only calls it.  A parent that died before the call
+    (the child has been re-parented already) is caught by comparing the parent pid.
+    """
+    if not sys.platform.startswith("linux"):
+        return None
+    prctl = ctypes.CDLL(None, use_errno=True).prctl
+    prctl.argtypes = [ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong]
+    prctl.restype = ctypes.c_int
+    parent = os.getpid()
+
+    def set_signal() -> None:
+        if prctl(_PR_SET_PDEATHSIG, signum, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), "prctl(PR_SET_PDEATHSIG) failed")
+        if os.getppid() != parent:
+            os.kill(os.getpid(), signum)
+
+    return set_signal
+
+
+def is_service(pid: int, flag: str, path: str | Path) -> bool:
+    """Whether ``pid`` runs ``python -m loom.services.…`` with ``flag path`` naming ``path`` (the same file).
+
+    Read from ``/proc/PID/cmdline`` and ``/proc/PID/cwd``, so that a pid the system
+    gave to another process since is never taken for a Loom service: ``flag`` is
+    ``--port-file`` with the port file of a run's child, ``--run-dir`` with a run
+    folder for its launcher.  Without /proc (not Linux) it is :func:`alive`.
+    """
+    if not alive(pid):
+        return False
+    if not os.path.isdir("/proc/self"):
+        return True
+    try:
+        args = [a.decode(errors="replace") for a in Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")]
+        cwd = os.readlink(f"/proc/{pid}/cwd")
+    except OSError:  # gone meanwhile, or another user's
+        return False
+    if not any(a.startswith("loom.services.") for a in args) or flag not in args[:-1]:
+        return False
+    named = args[args.index(flag) + 1]
+    return os.path.realpath(os.path.join(cwd, named)) == os.path.realpath(path)
 
 
 def stop_processes(procs: Sequence[subprocess.Popen], timeout: float = STOP_TIMEOUT) -> list[int]:
@@ -147,4 +210,4 @@ def terminate(pid: int, timeout: float = STOP_TIMEOUT, *, done=lambda: False) ->
             except (ProcessLookupError, PermissionError):
                 os.kill(pid, signal.SIGKILL)
             break
-        time.sleep(_POLL)
+        time.sleep(POLL)
