@@ -502,6 +502,13 @@ def holder(path: Path | str) -> Holder | None:
         os.close(fd)
 
 
+def check_unheld(path: Path | str) -> None:
+    """Raise :class:`JournalLocked` naming the holder if a writer holds the journal at ``path`` (a probe)."""
+    found = holder(path)
+    if found is not None:
+        raise _locked(Path(path), found)
+
+
 def _read_holder(fd: int) -> Holder:
     text = os.pread(fd, 4096, 0).decode(errors="replace")
     return Holder.from_json(text) or Holder(0, "unknown", datetime.fromtimestamp(0, timezone.utc))
