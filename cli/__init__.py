@@ -76,11 +76,19 @@ def _status_table(info: dict[str, Any]) -> None:
 
     if not info["running"]:
         _show.console.print(f"no project is running in {info['run_dir']}/")
+        if info.get("message"):  # what an earlier launcher left behind
+            _show.console.print(info["message"])
         return
-    rows = [[s["name"], s["kind"], s["address"], s["pid"] or "", s["process"], s["health"], s["restarts"],
-             s["run"]] for s in info["services"]]
+    # a child the launcher gave up on says so in place of "exited", and below the table where its log is
+    given_up = {s["name"]: s["state"] for s in info["services"] if s.get("state", "running") not in
+                ("running", "restarting")}
+    rows = [[s["name"], s["kind"], s["address"], s["pid"] or "",
+             given_up[s["name"]].partition(":")[0] if s["name"] in given_up else s["process"], s["health"],
+             s["restarts"], s["run"]] for s in info["services"]]
     _show.table(f"{info['name']} ({info['project']})",
                 ["name", "kind", "address", "pid", "process", "health", "restarts", "class"], rows)
+    for name, state in given_up.items():
+        _show.console.print(f"{name}: {state}")
 
 
 def cmd_down(args) -> int:  # noqa: ANN001

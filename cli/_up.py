@@ -15,11 +15,13 @@ from typing import TYPE_CHECKING, Any
 import grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
+from loom import journal
 from loom._exceptions import LoomError, ModelError, ModelTimeout
 from loom.credentials import Credentials
 from loom.project import load_project
+from loom.services import launcher
 from loom.services.launcher import RUN_FILE
-from loom.services.supervisor import alive, terminate
+from loom.services.supervisor import alive, is_service, terminate
 
 if TYPE_CHECKING:
     from loom.client import SolverClient
@@ -36,7 +38,7 @@ class NotRunning(LoomError):
 
 
 class AlreadyRunning(LoomError):
-    """A project is already running in the run folder."""
+    """A project is already running in the run folder (or what an earlier one left behind still is)."""
 
     reason = "PROJECT_ALREADY_RUNNING"
 
@@ -50,6 +52,17 @@ def read_run_file(directory: Path) -> dict[str, Any] | None:
         return json.loads((directory / RUN_FILE).read_text())
     except (OSError, json.JSONDecodeError):
         return None
+
+
+def launcher_running(directory: Path, data: dict[str, Any] | None) -> bool:
+    """Whether the run file's launcher is alive and is really the launcher of ``directory`` (not a reused pid)."""
+    return data is not None and is_service(int(data.get("launcher_pid", 0)), "--run-dir", directory)
+
+
+def _left_behind(directory: Path, found: list[launcher.Leftover]) -> str:
+    return (f"{len(found)} {'process' if len(found) == 1 else 'processes'} of an earlier run in {directory}/ "
+            f"{'is' if len(found) == 1 else 'are'} still alive without a launcher: "
+            f"{', '.join(f.describe() for f in found)}")
 
 
 def credentials(args) -> Credentials | None:  # noqa: ANN001
@@ -81,7 +94,7 @@ def solver_address(args, creds: Credentials | None = None) -> str:  # noqa: ANN0
     if os.environ.get("LOOM_SOLVER"):
         return os.environ["LOOM_SOLVER"]
     data = read_run_file(run_dir(args))
-    if data is None or not data.get("solver") or not alive(int(data.get("launcher_pid", 0))):
+    if data is None or not data.get("solver") or not launcher_running(run_dir(args), data):
         raise NotRunning(f"no project is running in {run_dir(args)}/ (start one with `loom up PROJECT`, or pass "
                          f"--solver host:port)")
     security = data.get("security")
@@ -103,10 +116,16 @@ def solver_client(args, **kw: Any) -> SolverClient:  # noqa: ANN001
 def up(args) -> dict[str, Any]:  # noqa: ANN001
     directory = run_dir(args)
     existing = read_run_file(directory)
-    if existing and alive(int(existing.get("launcher_pid", 0))):
+    if existing and launcher_running(directory, existing):
         raise AlreadyRunning(f"a project is already running in {directory}/ ({existing['project']}); "
                              f"`loom down` first")
+    found = _wait_for_leftovers(directory)
+    if found:
+        raise AlreadyRunning(f"{_left_behind(directory, found)}; `loom down` stops them")
     project = load_project(args.project)  # every check of the file, before any process starts
+    state_dir = Path(args.state_dir).resolve() if args.state_dir else project.state_dir
+    # a solver started elsewhere (another run folder, by hand) that writes this journal
+    journal.check_unheld(state_dir / "journal.sqlite3")
     directory.mkdir(parents=True, exist_ok=True)
     for marker in ("ready", "failed"):
         (directory / marker).unlink(missing_ok=True)
@@ -129,6 +148,18 @@ def up(args) -> dict[str, Any]:  # noqa: ANN001
     return status(args)
 
 
+def _wait_for_leftovers(directory: Path) -> list[launcher.Leftover]:
+    """What an earlier launcher left alive, after giving it the time to stop that its children get: [] if nothing.
+
+    A launcher that died signalled its children as it went (they stop within its
+    grace); what is still there after that will not go by itself.
+    """
+    deadline = time.monotonic() + launcher.GRACE + 2
+    while (found := launcher.leftovers(directory)) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return found
+
+
 def down(args) -> dict[str, Any]:  # noqa: ANN001
     directory = run_dir(args)
     evolution = directory / "evolution.json"  # an evolution service `loom evolve serve` started for this project
@@ -140,9 +171,18 @@ def down(args) -> dict[str, Any]:  # noqa: ANN001
         terminate(evo_pid)
     evolution.unlink(missing_ok=True)
     data = read_run_file(directory)
-    if data is None or not alive(int(data.get("launcher_pid", 0))):
+    if not launcher_running(directory, data):
         (directory / RUN_FILE).unlink(missing_ok=True)
-        return {"stopped": False, "message": f"nothing is running in {directory}/"}
+        found = launcher.leftovers(directory)
+        if not found:
+            return {"stopped": False, "message": f"nothing is running in {directory}/"}
+        stuck = launcher.stop_leftovers(directory, found)
+        if stuck:
+            raise LoomError(f"loom down: {', '.join(f.describe() for f in stuck)} would not stop, not even on "
+                            f"SIGKILL")
+        return {"stopped": True, "leftovers": [vars(f) for f in found],
+                "message": f"stopped what an earlier run in {directory}/ left behind: "
+                           f"{', '.join(f.describe() for f in found)}"}
     # the launcher removes its run file as its last act
     terminate(int(data["launcher_pid"]), done=lambda: not (directory / RUN_FILE).exists())
     return {"stopped": True, "project": data["project"], "message": f"stopped {data['name']}"}
@@ -168,13 +208,17 @@ def _health_address(child: dict[str, Any]) -> str:
 def status(args) -> dict[str, Any]:  # noqa: ANN001
     directory = run_dir(args)
     data = read_run_file(directory)
-    if data is None or not alive(int(data.get("launcher_pid", 0))):
-        return {"running": False, "run_dir": str(directory), "services": []}
+    if not launcher_running(directory, data):
+        found = launcher.leftovers(directory)
+        return {"running": False, "run_dir": str(directory), "services": [],
+                "leftovers": [vars(f) for f in found],
+                **({"message": f"{_left_behind(directory, found)}; `loom down` stops them"} if found else {})}
     services = []
     for child in data["children"]:
         services.append({"name": child["name"], "kind": child["kind"], "address": child["address"],
                          "pid": child["pid"], "run": child.get("run", ""),
                          "process": "running" if alive(int(child["pid"])) else "exited",
+                         "state": child.get("state", launcher.RUNNING),
                          "health": health(_health_address(child)), "restarts": len(child.get("restarts", []))})
     try:  # an evolution service `loom evolve serve` started for this project
         evo = json.loads((directory / "evolution.json").read_text())
