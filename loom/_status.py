@@ -29,6 +29,7 @@ _CODES: list[tuple[type[E.LoomError], grpc.StatusCode]] = [
     (E.ConflictError, grpc.StatusCode.ABORTED),
     (E.ConvergenceError, grpc.StatusCode.FAILED_PRECONDITION),
     (E.DrivenValueError, grpc.StatusCode.FAILED_PRECONDITION),
+    (E.JournalLocked, grpc.StatusCode.FAILED_PRECONDITION),
     (E.JournalError, grpc.StatusCode.INTERNAL),
     (E.IncompatibleModel, grpc.StatusCode.FAILED_PRECONDITION),
     (E.Unauthenticated, grpc.StatusCode.UNAUTHENTICATED),

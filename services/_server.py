@@ -245,15 +245,18 @@ def create_server(
 
     def bind(where: str, *, client_certificates: bool | None = None) -> int:
         """Listen on ``where``: plaintext if ``client_certificates`` is None, else TLS requiring them or not."""
-        if client_certificates is None:
-            port = server.add_insecure_port(where)
-        else:
-            assert security is not None
-            reloading.append(r := _Reloading(security))
-            port = server.add_secure_port(where, grpc.dynamic_ssl_server_credentials(
-                r.initial, r.fetch, require_client_authentication=client_certificates))
+        try:
+            if client_certificates is None:
+                port = server.add_insecure_port(where)
+            else:
+                assert security is not None
+                reloading.append(r := _Reloading(security))
+                port = server.add_secure_port(where, grpc.dynamic_ssl_server_credentials(
+                    r.initial, r.fetch, require_client_authentication=client_certificates))
+        except RuntimeError:  # gRPC's "Failed to bind to address": the port is taken (no SO_REUSEPORT)
+            port = 0
         if port == 0:
-            raise OSError(f"cannot bind {where}")
+            raise OSError(f"cannot bind {where}: the address is in use or not this machine's")
         return port
 
     port = bind(address, client_certificates=True if security is not None else None)

@@ -202,7 +202,7 @@ def test_a_child_that_keeps_dying_is_given_up_and_status_says_so_with_its_log(up
 
         _wait("the launcher giving up on pipe", lambda: state() == expected, timeout=120)
         # every restart found the port taken, and said so in the log
-        assert log.read_text().count(f"Failed to bind to address 127.0.0.1:{port}") == launcher.MAX_RESTARTS
+        assert log.read_text().count(f"cannot bind 127.0.0.1:{port}: the address is in use") == launcher.MAX_RESTARTS
 
         status = json.loads(run.loom("status", "--json").stdout)
         pipe = next(s for s in status["services"] if s["name"] == "pipe")
@@ -226,8 +226,9 @@ def test_a_second_server_on_a_port_already_bound_fails_to_start_naming_the_addre
         second = start("second", port)
         with pytest.raises(LoomError) as caught:
             second.wait_serving(60)
-        assert caught.value.message.startswith(f"second exited with code 1 while starting; see {second.log}: ")
-        assert f"Failed to bind to address 127.0.0.1:{port}" in caught.value.message
+        assert caught.value.message.startswith(f"second exited with code 2 while starting; see {second.log}: ")
+        assert caught.value.message.endswith(f"loom-model-host: cannot bind 127.0.0.1:{port}: the address is in use "
+                                             "or not this machine's")
         assert first.proc.poll() is None  # the first serves on
     finally:
         first.stop()
