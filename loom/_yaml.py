@@ -4,6 +4,12 @@ Files are composed into PyYAML's node tree (which keeps every node's line) and r
 node by node, so each problem is a :class:`loom.ProjectError` naming the file, the
 line and what is wrong.  A loader subclasses :class:`YamlReader` and adds the
 readers of its own sections.
+
+Before a text is composed, :func:`check_limits` reads its events (linear, with
+libyaml when it is installed) and refuses a text longer than :data:`MAX_CHARS`,
+nested deeper than :data:`MAX_DEPTH`, with a recursive alias, or whose aliases
+stand for more than :data:`MAX_ALIASED_NODES` nodes: nine nested aliases of a
+few hundred bytes ("billion laughs") expand to a billion strings.
 """
 
 from __future__ import annotations
@@ -17,6 +23,72 @@ import yaml
 from ._exceptions import ProjectError
 
 Entries = dict[str, tuple[yaml.nodes.Node, yaml.nodes.Node]]
+
+#: The longest YAML text read, in characters.
+MAX_CHARS = 4_000_000
+#: The deepest nesting of mappings and lists.
+MAX_DEPTH = 64
+#: The most nodes the aliases of one text may stand for, counted as if each were written out.
+MAX_ALIASED_NODES = 10_000
+
+_EventLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+class LimitExceeded(Exception):  # noqa: N818 - internal, always turned into a Loom error naming the file
+    """A YAML text beyond the limits: ``line`` (1-based, or None) and ``what`` is wrong."""
+
+    def __init__(self, line: int | None, what: str) -> None:
+        super().__init__(what)
+        self.line = line
+        self.what = what
+
+
+def check_limits(text: str, *, max_chars: int = MAX_CHARS) -> None:
+    """LimitExceeded unless ``text`` is within the limits above; a syntax error is left to the composer."""
+    if len(text) > max_chars:
+        raise LimitExceeded(None, f"the text is {len(text)} characters long, more than {max_chars}")
+    stack: list[list] = []  # per open collection: [anchor, nodes it stands for]
+    sizes: dict[str, int] = {}
+    aliased = 0
+    try:
+        for event in yaml.parse(text, Loader=_EventLoader):
+            at = event.start_mark.line + 1 if event.start_mark else None
+            if isinstance(event, yaml.CollectionStartEvent):
+                if len(stack) >= MAX_DEPTH:
+                    raise LimitExceeded(at, f"mappings and lists nested more than {MAX_DEPTH} deep")
+                stack.append([event.anchor, 1])
+                continue
+            if isinstance(event, yaml.CollectionEndEvent):
+                anchor, count = stack.pop()
+                if anchor is not None:
+                    sizes[anchor] = count
+            elif isinstance(event, yaml.ScalarEvent):
+                count = 1
+                if event.anchor is not None:
+                    sizes[event.anchor] = 1
+            elif isinstance(event, yaml.AliasEvent):
+                if any(open_anchor == event.anchor for open_anchor, _ in stack):
+                    raise LimitExceeded(at, f"the alias *{event.anchor} refers to a mapping or list that holds it")
+                count = sizes.get(event.anchor, 1)
+                aliased += count
+                if aliased > MAX_ALIASED_NODES:
+                    raise LimitExceeded(at, f"the aliases stand for more than {MAX_ALIASED_NODES} nodes "
+                                            f"(*{event.anchor} alone for {count})")
+            else:
+                continue
+            if stack:
+                stack[-1][1] += count
+    except yaml.YAMLError:
+        return
+
+
+def safe_load(text: str, *, max_chars: int = MAX_CHARS) -> Any:
+    """``yaml.safe_load`` within the limits; LimitExceeded or yaml.YAMLError."""
+    check_limits(text, max_chars=max_chars)
+    try:
+        return yaml.safe_load(text)
+    except RecursionError:
+        raise LimitExceeded(None, "nested too deeply") from None
 
 
 def line(node: yaml.nodes.Node) -> int:
@@ -55,7 +127,12 @@ class YamlReader:
     def compose(self, text: str, what: str) -> yaml.nodes.Node:
         """The root node of ``text``; ProjectError with the line of a syntax error, or if empty."""
         try:
+            check_limits(text)
             root = yaml.compose(text, Loader=yaml.SafeLoader)
+        except LimitExceeded as exc:
+            raise self.error(exc.line, f"the {what} is too large: {exc.what}") from None
+        except RecursionError:
+            raise self.error(None, f"the {what} is too large: nested too deeply") from None
         except yaml.MarkedYAMLError as exc:
             mark = exc.problem_mark or exc.context_mark
             problem = exc.problem or exc.context or "not YAML"

@@ -25,6 +25,11 @@ Evaluation follows numpy: ``1 / 0`` is ``inf`` and ``log(-1)`` is ``nan``,
 without warnings.  :meth:`Expression.evaluate_quantities` evaluates the same
 tree with pint quantities, once, when a project is bound, to check the
 dimensions; it names the sub-expression whose units do not fit.
+
+An expression is at most :data:`MAX_LENGTH` characters, :data:`MAX_NODES`
+operators and operands, nested :data:`MAX_DEPTH` deep; a quantity with a unit is
+raised to no power larger than :data:`loom.units.MAX_EXPONENT` (``a.x ** 100``
+would give a unit no engineer writes).  Work and memory stay linear in the text.
 """
 
 from __future__ import annotations
@@ -40,11 +45,19 @@ import numpy as np
 import pint
 
 from ._exceptions import ExpressionError
+from .units import MAX_EXPONENT
 
 #: The constants an expression may name.
 CONSTANTS: dict[str, float] = {"pi": float(np.pi), "e": float(np.e)}
 
 Evaluator = Callable[[Mapping[str, Any]], Any]
+
+#: The longest expression read, in characters.
+MAX_LENGTH = 2000
+#: The most nodes (operators, operands, calls) of one expression.
+MAX_NODES = 500
+#: The deepest nesting of one expression ("-(-(-a.x))" is 4 deep).
+MAX_DEPTH = 100
 
 
 def _reduce_min(*args: Any) -> Any:
@@ -193,15 +206,35 @@ def parse(text: str) -> Expression:
     quoted = f'"{stripped}"'
     if not stripped:
         raise ExpressionError('"": the expression is empty')
+    if len(stripped) > MAX_LENGTH:
+        raise ExpressionError(f'"{stripped[:40]}...": the expression is {len(stripped)} characters long, '
+                              f"more than {MAX_LENGTH}")
     try:
         tree = ast.parse(stripped, mode="eval")
     except SyntaxError as exc:
         raise ExpressionError(f"{quoted}: does not parse ({exc.msg} at column {_column(stripped, exc)})") from None
+    except (RecursionError, MemoryError):  # Python's parser gives up on deep nesting
+        raise ExpressionError(f"{quoted}: nested more than {MAX_DEPTH} deep") from None
+    _check_size(tree.body, quoted)
     references: dict[str, tuple[int, int]] = {}
     plain = _Compiler(stripped, references, checked=False).compile(tree.body)
     checked = _Compiler(stripped, {}, checked=True).compile(tree.body)
     ordered = tuple(sorted(references, key=references.__getitem__))
     return Expression(stripped, plain, checked, ordered)
+
+
+def _check_size(root: ast.AST, quoted: str) -> None:
+    """ExpressionError if the tree has more than MAX_NODES nodes or is nested more than MAX_DEPTH deep."""
+    stack, count = [(root, 1)], 0
+    while stack:
+        node, depth = stack.pop()
+        count += 1
+        if depth > MAX_DEPTH:
+            raise ExpressionError(f"{quoted}: nested more than {MAX_DEPTH} deep")
+        if count > MAX_NODES:
+            raise ExpressionError(f"{quoted}: more than {MAX_NODES} operators and operands")
+        stack.extend((child, depth + 1) for child in ast.iter_child_nodes(node)
+                     if not isinstance(child, (ast.expr_context, ast.operator, ast.unaryop, ast.cmpop, ast.boolop)))
 
 
 def _column(text: str, exc: SyntaxError) -> int:
@@ -267,6 +300,8 @@ class _Compiler:
                 return fn(*operands)
             except (pint.errors.PintError, ValueError) as exc:
                 raise self.fail(f"in {text}, {explain(operands, exc)}") from None
+            except ArithmeticError:  # pint computes some results with Python floats, which overflow
+                raise self.fail(f"in {text}, the result is too large") from None
 
         return _Node(checked, kind, text)
 
@@ -303,8 +338,9 @@ class _Compiler:
         fn, symbol = op
         left = self.expect(node.left, NUMBER, symbol)
         right = self.expect(node.right, NUMBER, symbol)
-        describe = _exponent_problem if symbol == "**" else None
-        return self.wrap(node, fn, [left, right], describe=describe)
+        if symbol != "**":
+            return self.wrap(node, fn, [left, right])
+        return self.wrap(node, _checked_power if self.checked else fn, [left, right], describe=_exponent_problem)
 
     def _UnaryOp(self, node: ast.UnaryOp) -> _Node:
         if isinstance(node.op, ast.Not):
@@ -413,6 +449,17 @@ def _mismatch(operands: list[Any], exc: Exception) -> str:
     if isinstance(exc, ValueError) and "broadcast" in str(exc):
         return f"shapes {' and '.join(_shape(v) for v in operands)} do not fit together"
     return str(exc)
+
+
+def _checked_power(base: Any, exponent: Any) -> Any:
+    """``base ** exponent`` for the dimension check: ValueError if a base with a unit meets a large exponent."""
+    units = getattr(base, "units", None)
+    if units is not None and units.dimensionality:
+        power = np.asarray(getattr(exponent, "magnitude", exponent), dtype=float)
+        if not np.isfinite(power).all() or np.abs(power).max(initial=0) > MAX_EXPONENT:
+            shown = f"{float(power):g}" if power.ndim == 0 else "of the array"
+            raise ValueError(f"the exponent {shown} of {_units(base)} is larger than {MAX_EXPONENT}")
+    return np.power(base, exponent)
 
 
 def _exponent_problem(operands: list[Any], exc: Exception) -> str:

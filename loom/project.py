@@ -59,6 +59,10 @@ DEFAULT_AITKEN = False
 DEFAULT_MAX_RELAXATION = 1.0
 #: How long one model evaluation may take, in seconds.
 DEFAULT_MODEL_TIMEOUT = 30.0
+#: The most sweeps a project may allow a loop (int32 on the wire; each sweep evaluates every model of the loop).
+MAX_ITERATIONS = 100_000
+#: The longest model timeout a project may set, in seconds (one day).
+MAX_MODEL_TIMEOUT = 86_400.0
 #: The state folder (the journal), relative to the project file.
 DEFAULT_STATE_DIR = ".loom/state"
 
@@ -336,6 +340,8 @@ class _Loader(YamlReader):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise self.error(node, f"solver.max_iterations: must be an integer of at least 1, got "
                                    f"{self.describe(node)}")
+        if value > MAX_ITERATIONS:
+            raise self.error(node, f"solver.max_iterations: {value} is above the maximum {MAX_ITERATIONS}")
         return value
 
     def timeout(self, node: yaml.nodes.Node) -> float:
@@ -347,11 +353,14 @@ class _Loader(YamlReader):
             try:
                 magnitude, unit = parse_quantity(node.value)
                 seconds = conversion(unit, "s").apply(magnitude) if unit else magnitude
-            except UnitError:
-                raise self.error(node, f"{where}: {node.value!r} is not a time such as 30 s "
-                                       f"({self.unit_dimension(node.value)})") from None
+            except UnitError as exc:
+                why = exc.message if exc.message.startswith(("unit ", "quantity ")) else \
+                    self.unit_dimension(node.value)
+                raise self.error(node, f"{where}: {node.value!r} is not a time such as 30 s ({why})") from None
         if not seconds > 0 or not math.isfinite(seconds):
             raise self.error(node, f"{where}: must be above 0 s, got {node.value}")
+        if seconds > MAX_MODEL_TIMEOUT:
+            raise self.error(node, f"{where}: {node.value} is above the maximum {MAX_MODEL_TIMEOUT:g} s")
         return float(seconds)
 
     @staticmethod

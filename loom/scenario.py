@@ -47,6 +47,7 @@ import numpy as np
 import yaml
 
 from ._exceptions import LoomError, ProjectError
+from ._yaml import LimitExceeded, check_limits
 from ._yaml import hint as _hint
 from ._yaml import line as _line
 from .paths import is_path, split_path
@@ -136,7 +137,12 @@ def load_scenario(path: str | Path) -> Scenario:
     except OSError as exc:
         raise ProjectError(file, None, f"cannot read the scenario ({exc.strerror})") from exc
     try:
+        check_limits(text)
         root = yaml.compose(text)
+    except LimitExceeded as exc:
+        raise ProjectError(file, exc.line, f"the scenario is too large: {exc.what}") from None
+    except RecursionError:
+        raise ProjectError(file, None, "the scenario is too large: nested too deeply") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         raise ProjectError(file, mark.line + 1 if mark else None, f"not valid YAML: {getattr(exc, 'problem', exc)}")

@@ -27,6 +27,7 @@ import numpy as np
 import yaml
 
 from loom._exceptions import ValidationError
+from loom._yaml import LimitExceeded, safe_load
 from loom import Interface, ValueType
 from loom.paths import split_path
 from loom.units import UnitError, conversion, parse_quantity
@@ -35,6 +36,8 @@ from loom.units import UnitError, conversion, parse_quantity
 ON_VIOLATION = ("mark", "resample")
 #: Defaults of a spec.
 DEFAULT_MAX_RESAMPLES = 4
+#: The longest gene spec read as YAML text, in characters (a spec of 1000 genes is about 70 kB).
+MAX_SPEC_CHARS = 256_000
 #: Members of a mirrored group must agree to this (absolute, parameter unit).
 MIRROR_TOLERANCE = 1e-9
 
@@ -375,7 +378,10 @@ def load_spec(source: str | Path, *, text: str | None = None) -> GeneSpec:
         except OSError as exc:
             raise ValidationError([f"{who}: cannot read ({exc.strerror})"]) from exc
     try:
-        data = yaml.safe_load(text)
+        data = safe_load(text, max_chars=MAX_SPEC_CHARS)
+    except LimitExceeded as exc:
+        at = f" (line {exc.line})" if exc.line else ""
+        raise ValidationError([f"{who}: too large{at}: {exc.what}"]) from None
     except yaml.YAMLError as exc:
         raise ValidationError([f"{who}: does not parse as YAML ({exc})"]) from exc
     return spec_from_dict(data or {}, who=who)
