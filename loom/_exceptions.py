@@ -64,17 +64,27 @@ class ExpressionError(LoomError):
     reason = "EXPRESSION_INVALID"
 
 
+#: The most bad entries an error lists in its message and metadata; the rest are counted ("and 80 more").
+MAX_LISTED = 20
+
+
 class ValidationError(LoomError):
-    """Bad values; ``problems`` holds one line per bad entry, each starting with its path."""
+    """Bad values; ``problems`` holds one line per bad entry, each starting with its path.
+
+    The message and the metadata (``problem_0`` ...) list the first :data:`MAX_LISTED`;
+    ``more`` counts the rest, and ``omitted`` those a sender already left out.
+    """
 
     reason = "INVALID_VALUES"
 
-    def __init__(self, problems: Iterable[str]) -> None:
+    def __init__(self, problems: Iterable[str], *, omitted: int = 0) -> None:
         self.problems = list(problems)
-        super().__init__(
-            "; ".join(self.problems),
-            metadata={f"problem_{i}": p for i, p in enumerate(self.problems)},
-        )
+        shown = self.problems[:MAX_LISTED]
+        self.more = len(self.problems) - len(shown) + omitted
+        metadata = {f"problem_{i}": p for i, p in enumerate(shown)}
+        if self.more:
+            metadata["more"] = str(self.more)
+        super().__init__("; ".join(shown) + (f"; and {self.more} more" if self.more else ""), metadata=metadata)
 
 
 class NotFoundError(LoomError):

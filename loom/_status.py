@@ -9,6 +9,8 @@ same Loom exception back, so gRPC errors never leak past the client SDK.
 
 from __future__ import annotations
 
+import re
+
 import grpc
 from google.protobuf import any_pb2
 from google.rpc import error_details_pb2, status_pb2
@@ -56,12 +58,75 @@ def code_of_class(cls: type[E.LoomError]) -> grpc.StatusCode:
     return next(code for c, code in _CODES if issubclass(cls, c))
 
 
+#: Bounds of an error on the wire, in UTF-8 bytes.  The message travels twice in the trailers (grpc-message,
+#: percent-encoded, and inside grpc-status-details-bin, base64), so a status stays near 6 kB at worst,
+#: well under the 8 kB gRPC allows for metadata by default.
+MAX_MESSAGE_BYTES = 1024
+MAX_METADATA_BYTES = 2048
+MAX_METADATA_VALUE_BYTES = 256
+
+
+_MORE = re.compile(r"and (\d+) more")
+
+
+def _cut(text: str, limit: int) -> str:
+    """``text`` in at most ``limit`` UTF-8 bytes, ending in "..." when cut."""
+    data = text.encode()
+    if len(data) <= limit:
+        return text
+    return data[:limit - 3].decode(errors="ignore") + "..."
+
+
+def bounded_message(message: str) -> str:
+    """``message`` within MAX_MESSAGE_BYTES; a list of "; "-separated entries keeps whole entries and counts
+    the rest ("...; and 80 more")."""
+    if len(message.encode()) <= MAX_MESSAGE_BYTES:
+        return message
+    entries = message.split("; ")
+    counted = _MORE.fullmatch(entries[-1])
+    already = int(counted.group(1)) if counted else 0
+    if counted:
+        entries.pop()
+    kept: list[str] = []
+    for i, entry in enumerate(entries):
+        tail = f"; and {len(entries) - i + already} more"
+        if len("; ".join([*kept, entry]).encode()) + len(tail) > MAX_MESSAGE_BYTES:
+            return "; ".join(kept) + tail if kept else _cut(message, MAX_MESSAGE_BYTES)
+        kept.append(entry)
+    return "; ".join(kept) + (f"; and {already} more" if already else "")
+
+
+def bounded_metadata(metadata: dict[str, str]) -> dict[str, str]:
+    """``metadata`` within MAX_METADATA_BYTES: at most MAX_LISTED ``problem_N`` entries, each value cut to
+    MAX_METADATA_VALUE_BYTES; ``more`` counts the problems left out."""
+    out: dict[str, str] = {}
+    size, left_out = 0, 0
+    more = int(metadata["more"]) if str(metadata.get("more", "")).isdigit() else 0
+    listed = 0
+    for key, value in metadata.items():
+        if key == "more":
+            continue
+        key, value = _cut(str(key), MAX_METADATA_VALUE_BYTES), _cut(str(value), MAX_METADATA_VALUE_BYTES)
+        problem = key.startswith("problem_")
+        cost = len(key.encode()) + len(value.encode()) + 4
+        if (problem and listed >= E.MAX_LISTED) or size + cost > MAX_METADATA_BYTES - 32:  # room for "more"
+            left_out += 1
+            continue
+        listed += problem
+        out[key] = value
+        size += cost
+    if more + left_out:
+        out["more"] = str(more + left_out)
+    return out
+
+
 def status_proto(exc: E.LoomError) -> status_pb2.Status:
-    """A ``google.rpc.Status`` for ``exc``: code, message and one ErrorInfo (reason, domain, metadata)."""
-    info = error_details_pb2.ErrorInfo(reason=exc.reason, domain=DOMAIN, metadata=exc.metadata)
+    """A ``google.rpc.Status`` for ``exc``: code, message and one ErrorInfo (reason, domain, metadata),
+    bounded in size (:func:`bounded_message`, :func:`bounded_metadata`)."""
+    info = error_details_pb2.ErrorInfo(reason=exc.reason, domain=DOMAIN, metadata=bounded_metadata(exc.metadata))
     detail = any_pb2.Any()
     detail.Pack(info)
-    return status_pb2.Status(code=code_of(exc).value[0], message=exc.message, details=[detail])
+    return status_pb2.Status(code=code_of(exc).value[0], message=bounded_message(exc.message), details=[detail])
 
 
 def status_of(exc: E.LoomError) -> grpc.Status:
@@ -137,8 +202,10 @@ def _exception(code: grpc.StatusCode, message: str, info: error_details_pb2.Erro
             exc.reason = info.reason
         return exc
     if issubclass(cls, E.ValidationError):
-        problems = [meta[k] for k in sorted(meta, key=lambda k: int(k.split("_")[1])) if k.startswith("problem_")]
-        return cls(problems or [message])
+        keys = [k for k in meta if k.startswith("problem_") and k[len("problem_"):].isdigit()]
+        problems = [meta[k] for k in sorted(keys, key=lambda k: int(k[len("problem_"):]))]
+        more = int(meta["more"]) if meta.get("more", "").isdigit() else 0
+        return cls(problems, omitted=more) if problems else cls([message])
     if issubclass(cls, E.ModelError):
         exc = cls(who or "model", message)
         exc.metadata.update(meta)

@@ -165,3 +165,34 @@ def test_solver_settings_are_bounded(tmp_path, setting, what):
     with pytest.raises(ProjectError) as info:
         load_project(path)
     assert info.value.message == f"{path}:5: {what}"
+
+
+# -- errors on the wire -----------------------------------------------------------------------------------------------
+
+def test_an_error_of_many_entries_lists_the_first_and_counts_the_rest():
+    from loom._exceptions import MAX_LISTED, ValidationError
+
+    problems = [f"nope.p{k}: no such parameter" for k in range(150)]
+    exc = ValidationError(problems)
+    assert exc.message == "; ".join(problems[:MAX_LISTED]) + f"; and {150 - MAX_LISTED} more"
+    assert exc.metadata == {**{f"problem_{k}": problems[k] for k in range(MAX_LISTED)}, "more": str(150 - MAX_LISTED)}
+    assert exc.problems == problems
+
+
+def test_an_error_on_the_wire_stays_well_under_the_header_limit_and_comes_back_whole():
+    from loom import NotFoundError, ValidationError
+    from loom._exceptions import MAX_LISTED
+    from loom._status import MAX_MESSAGE_BYTES, MAX_METADATA_BYTES, from_status, status_proto
+
+    problems = [f"probe.p{k}: {'é' * 300} is not a number" for k in range(150)]
+    for exc in (ValidationError(problems), NotFoundError("; ".join(problems), metadata={
+            f"problem_{k}": p for k, p in enumerate(problems)})):
+        status = status_proto(exc)
+        assert len(status.message.encode()) <= MAX_MESSAGE_BYTES
+        assert len(status.details[0].value) <= MAX_METADATA_BYTES + 200
+        assert len(status.SerializeToString()) < 4096
+        back = from_status(status)
+        assert type(back) is type(exc)
+        assert back.message.endswith(" more")
+    back = from_status(status_proto(ValidationError([f"a.b{k}: bad" for k in range(150)])))
+    assert back.problems == [f"a.b{k}: bad" for k in range(MAX_LISTED)] and back.more == 150 - MAX_LISTED
