@@ -7,6 +7,7 @@ protobuf; this module is where the two meet, used only by the clients
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -24,6 +25,8 @@ _TYPE_OF_KIND = {
 }
 
 _VALUE_TYPES = {int(t) for t in ValueType}
+#: The most axes of an array read off the wire (numpy's own limit is 64).
+MAX_AXES = 32
 _CAUSALITIES = {int(c) for c in Causality}
 
 
@@ -58,9 +61,14 @@ def from_proto(value: pb.Value) -> Any:
     if kind == "array":
         shape = tuple(value.array.shape)
         data = np.array(value.array.data, dtype=float)
-        if int(np.prod(shape)) != data.size:  # a foreign sender's mistake: keep it for the checks to name
+        # A foreign sender's mistake (a shape that does not hold the data, more axes than numpy takes): keep the
+        # data flat for the checks to name.  The product is Python's: numpy's would wrap around.
+        if len(shape) > MAX_AXES or math.prod(shape) != data.size:
             return data
-        return data.reshape(shape)
+        try:
+            return data.reshape(shape)
+        except ValueError:  # axes whose product overflows numpy's sizes though the array is empty
+            return data
     if kind == "blob":
         b = value.blob
         return Blob(b.media_type, bytes(b.data), digest=b.sha256, size=b.size_bytes if b.sha256 else -1)

@@ -28,7 +28,7 @@ from ._session import (
     Verdict,
     judge,
 )
-from ._spec import Constraint, Gene, GeneSpec, load_spec, parse_gene_path, spec_from_dict
+from ._spec import MAX_NAME_LENGTH, MAX_RESAMPLES, Constraint, Gene, GeneSpec, load_spec, parse_gene_path, spec_from_dict
 from ._workbench import DryRun, Network, Phenotype, SessionStore, Workbench
 
 __all__ = [
@@ -36,6 +36,8 @@ __all__ = [
     "DEFAULT_MOMENTUM",
     "DEFAULT_RATE",
     "MAX_COUNT",
+    "MAX_NAME_LENGTH",
+    "MAX_RESAMPLES",
     "Constraint",
     "DryRun",
     "FormPhenotype",

@@ -165,10 +165,14 @@ def contact_sheet(phenotype: FormPhenotype, session: Session, generation: Genera
                        outlines=outlines)
 
 
+#: The most generations a lineage drawing shows (the most recent ones).
+MAX_LINEAGE = 40
+
+
 def lineage_png(session: Session, path: str | os.PathLike[str] | None = None) -> bytes:
     """A drawing of the session's tree of generations (PNG bytes; also written to ``path`` if given).
 
-    One box per generation, left to right by depth, with its operator and
+    One box per generation (the last MAX_LINEAGE), left to right by depth, with its operator and
     settings; an edge from each generation to its parent; the head framed, and
     committed variants named with their revisions.
     """
@@ -177,10 +181,12 @@ def lineage_png(session: Session, path: str | os.PathLike[str] | None = None) ->
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    gens = session.generations
+    every = session.generations
+    gens = every[-MAX_LINEAGE:]  # the drawing grows with what it shows: the most recent generations
+    shown = {g.number for g in gens}
     children: dict[int, list[int]] = {}
     for g in gens:
-        children.setdefault(g.parent, []).append(g.number)
+        children.setdefault(g.parent if g.parent in shown else -1, []).append(g.number)
     pos: dict[int, tuple[float, float]] = {}
     row = [0]
 
@@ -201,7 +207,7 @@ def lineage_png(session: Session, path: str | os.PathLike[str] | None = None) ->
     fig, ax = plt.subplots(figsize=(max(6.0, 2.4 * (depth + 1)), max(3.0, 1.1 * max(row[0], 1))), dpi=100)
     for g in gens:
         x, y = pos[g.number]
-        if g.parent >= 0:
+        if g.parent in shown:
             px, py = pos[g.parent]
             ax.plot([px + 0.35, x - 0.35], [-py, -y], color="#999", lw=1, zorder=1)
         committed = [f"{v.id}→r{v.committed_revision}" for v in g.members
@@ -213,7 +219,8 @@ def lineage_png(session: Session, path: str | os.PathLike[str] | None = None) ->
     ax.set_xlim(-0.6, depth + 0.6)
     ax.set_ylim(-(row[0] - 0.5), 0.5)
     ax.axis("off")
-    ax.set_title(f"session {session.id} (seed {session.seed}): {len(gens)} generations, head {session.head}",
+    drawn = "" if len(gens) == len(every) else f" (the last {len(gens)} drawn)"
+    ax.set_title(f"session {session.id} (seed {session.seed}): {len(every)} generations{drawn}, head {session.head}",
                  fontsize=9, loc="left")
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")

@@ -36,6 +36,12 @@ from loom.units import UnitError, conversion, parse_quantity
 ON_VIOLATION = ("mark", "resample")
 #: Defaults of a spec.
 DEFAULT_MAX_RESAMPLES = 4
+#: The most resamples of a variant that breaks a constraint (each is a dry run of the whole network).
+MAX_RESAMPLES = 100
+#: The most genes, constraints or verdicts of one spec.
+MAX_GENES = 10_000
+#: The longest name, path or constraint of a spec, in characters.
+MAX_NAME_LENGTH = 200
 #: The longest gene spec read as YAML text, in characters (a spec of 1000 genes is about 70 kB).
 MAX_SPEC_CHARS = 256_000
 #: Members of a mirrored group must agree to this (absolute, parameter unit).
@@ -237,8 +243,15 @@ class GeneSpec:
                                     f"and bounds [{lo:g}, {hi:g}] of {first.path} mirrored by its sign")
         if self.on_violation not in ON_VIOLATION:
             problems.append(f"{who}: on_violation {self.on_violation!r} is not one of {', '.join(ON_VIOLATION)}")
-        if self.max_resamples < 0:
-            problems.append(f"{who}: max_resamples {self.max_resamples} is negative")
+        if not 0 <= self.max_resamples <= MAX_RESAMPLES:
+            problems.append(f"{who}: max_resamples {self.max_resamples} is not from 0 to {MAX_RESAMPLES}")
+        long = [t for t in (self.name, self.phenotype, *(g.path for g in self.genes), *(g.name for g in self.genes),
+                            *(g.group for g in self.genes), *self.groups, *self.verdicts) if len(t) > MAX_NAME_LENGTH]
+        if long:
+            problems.append(f"{who}: {len(long)} names or paths longer than {MAX_NAME_LENGTH} characters, "
+                            f"the first {long[0][:40]!r}...")
+        if len(self.genes) > MAX_GENES:
+            problems.append(f"{who}: {len(self.genes)} genes, more than {MAX_GENES}")
         return problems
 
     def check_mirrored(self, genes: np.ndarray) -> list[str]:
@@ -320,11 +333,37 @@ def spec_from_dict(data: Mapping[str, Any], *, who: str = "gene spec") -> GeneSp
     if not isinstance(data, Mapping):
         raise ValidationError([f"{who}: expected a mapping with genes:, not {type(data).__name__}"])
     problems: list[str] = []
-    unknown = set(data) - {"name", "phenotype", "defaults", "groups", "genes", "verdicts", "constraints",
-                           "on_violation", "max_resamples"}
+    unknown = set(map(str, data)) - {"name", "phenotype", "defaults", "groups", "genes", "verdicts", "constraints",
+                                     "on_violation", "max_resamples"}
     if unknown:
         problems.append(f"{who}: unknown keys {', '.join(sorted(unknown))}")
-    defaults = dict(data.get("defaults") or {})
+
+    def text(key: str, default: str = "") -> str:
+        value = data.get(key)
+        if value is None:
+            return default
+        if not isinstance(value, (str, int, float)) or isinstance(value, bool):
+            problems.append(f"{who}: {key} must be text, not {type(value).__name__}")
+            return default
+        if len(str(value)) > MAX_NAME_LENGTH:
+            problems.append(f"{who}: {key} is {len(str(value))} characters long, more than {MAX_NAME_LENGTH}")
+            return default
+        return str(value)
+
+    def listed(key: str) -> list[Any]:
+        value = data.get(key) or []
+        if not isinstance(value, list):
+            problems.append(f"{who}: {key} must be a list, not {type(value).__name__}")
+            return []
+        if len(value) > MAX_GENES:
+            problems.append(f"{who}: {key} has {len(value)} entries, more than {MAX_GENES}")
+            return []
+        return value
+
+    defaults = data.get("defaults") or {}
+    if not isinstance(defaults, Mapping):
+        problems.append(f"{who}: defaults must be a mapping, not {type(defaults).__name__}")
+        defaults = {}
     groups_raw = data.get("groups") or {}
     groups: dict[str, bool] = {}
     if not isinstance(groups_raw, Mapping):
@@ -333,7 +372,7 @@ def spec_from_dict(data: Mapping[str, Any], *, who: str = "gene spec") -> GeneSp
     for name, g in groups_raw.items():
         groups[str(name)] = bool((g or {}).get("mirrored", False)) if isinstance(g, Mapping) else bool(g)
     genes: list[Gene] = []
-    for k, raw in enumerate(data.get("genes") or []):
+    for k, raw in enumerate(listed("genes")):
         if isinstance(raw, str):
             raw = {"path": raw}
         if not isinstance(raw, Mapping) or "path" not in raw:
@@ -343,11 +382,12 @@ def spec_from_dict(data: Mapping[str, Any], *, who: str = "gene spec") -> GeneSp
         bounds = entry.get("bounds")
         try:
             lo, hi = (float(b) for b in bounds) if bounds is not None else (float("nan"), float("nan"))
-            gene = Gene(path=str(entry["path"]), scale=float(entry.get("scale", float("nan"))), minimum=lo,
-                        maximum=hi, group=str(entry.get("group") or ""), sign=float(entry.get("sign", 1.0)),
-                        name=str(entry.get("name") or ""))
-        except (TypeError, ValueError):
-            problems.append(f"{who}: genes[{k}] {entry.get('path')}: scale, bounds [min, max] and sign must be numbers")
+            gene = Gene(path=str(entry["path"])[:MAX_NAME_LENGTH + 1], scale=float(entry.get("scale", float("nan"))),
+                        minimum=lo, maximum=hi, group=str(entry.get("group") or "")[:MAX_NAME_LENGTH + 1],
+                        sign=float(entry.get("sign", 1.0)), name=str(entry.get("name") or "")[:MAX_NAME_LENGTH + 1])
+        except (TypeError, ValueError, OverflowError):
+            problems.append(f"{who}: genes[{k}] {str(entry.get('path'))[:80]}: scale, bounds [min, max] and sign "
+                            "must be numbers")
             continue
         if bounds is None:
             problems.append(f"{who}: genes[{k}] {gene.path}: no bounds (give bounds: [min, max] or defaults.bounds)")
@@ -355,18 +395,25 @@ def spec_from_dict(data: Mapping[str, Any], *, who: str = "gene spec") -> GeneSp
             groups[gene.group] = False
         genes.append(gene)
     constraints: list[Constraint] = []
-    for text in data.get("constraints") or []:
+    for raw_text in listed("constraints"):
         try:
-            constraints.append(Constraint.parse(str(text), who=who))
+            constraints.append(Constraint.parse(str(raw_text)[:MAX_NAME_LENGTH + 1], who=who))
         except ValueError as exc:
             problems.append(str(exc))
+    verdicts = listed("verdicts")
+    if any(not isinstance(v, str) for v in verdicts):
+        problems.append(f"{who}: verdicts must be paths model.parameter")
+        verdicts = []
+    resamples = data.get("max_resamples", DEFAULT_MAX_RESAMPLES)
+    if isinstance(resamples, bool) or not isinstance(resamples, int) or not 0 <= resamples <= MAX_RESAMPLES:
+        problems.append(f"{who}: max_resamples must be an integer from 0 to {MAX_RESAMPLES}, got {str(resamples)[:40]}")
+        resamples = DEFAULT_MAX_RESAMPLES
+    name, phenotype, on_violation = text("name"), text("phenotype"), text("on_violation", "mark")
     if problems:
         raise ValidationError(problems)
-    return GeneSpec(genes=tuple(genes), name=str(data.get("name") or ""), groups=groups,
-                    verdicts=tuple(str(v) for v in data.get("verdicts") or ()), constraints=tuple(constraints),
-                    on_violation=str(data.get("on_violation", "mark")),
-                    max_resamples=int(data.get("max_resamples", DEFAULT_MAX_RESAMPLES)),
-                    phenotype=str(data.get("phenotype") or ""))
+    return GeneSpec(genes=tuple(genes), name=name, groups=groups, verdicts=tuple(verdicts),
+                    constraints=tuple(constraints), on_violation=on_violation, max_resamples=resamples,
+                    phenotype=phenotype)
 
 
 def load_spec(source: str | Path, *, text: str | None = None) -> GeneSpec:

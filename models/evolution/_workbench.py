@@ -11,6 +11,7 @@ file) and by fakes in tests.
 
 from __future__ import annotations
 
+import collections
 import os
 import secrets
 import tempfile
@@ -29,6 +30,8 @@ from ._phenotype import FORM_INPUTS, GLB_MEDIA_TYPE, FormPhenotype, contact_shee
 from ._session import DEFAULT_RATE, Checker, Generation, Session, Variant, Verdict, judge
 from ._spec import GeneSpec
 
+#: The most sessions the workbench keeps in memory (the store keeps every one).
+MAX_CACHED = 64
 #: The media types of the artifacts a phenotype carries when asked: the form's sampled surface as GLB.
 ARTIFACT_MEDIA_TYPES = (GLB_MEDIA_TYPE,)
 
@@ -109,7 +112,7 @@ class Workbench:
         self.network = network
         self.store = store
         self.scratch_dir = scratch_dir
-        self._sessions: dict[str, Session] = {}
+        self._sessions: collections.OrderedDict[str, Session] = collections.OrderedDict()  # most recent last
         self._locks: dict[str, threading.Lock] = {}
         self._guard = threading.Lock()
         self._phenotypes: dict[tuple[str, tuple[int, ...]], FormPhenotype] = {}
@@ -121,13 +124,30 @@ class Workbench:
             return self._locks.setdefault(session_id, threading.Lock())
 
     def session(self, session_id: str) -> Session:
-        """The session (from memory, else from the store); NotFoundError if unknown."""
+        """The session (from memory, else from the store); NotFoundError if unknown.
+
+        Memory holds the MAX_CACHED sessions used last; the store holds them all.
+        """
         with self._guard:
             s = self._sessions.get(session_id)
-        if s is None:
-            s = self.store.load(session_id)
-            with self._guard:
-                s = self._sessions.setdefault(session_id, s)
+            if s is not None:
+                self._sessions.move_to_end(session_id)
+                return s
+        s = self.store.load(session_id)
+        with self._guard:
+            s = self._remember(s)
+        return s
+
+    def _remember(self, session: Session) -> Session:
+        """Keep ``session`` in memory (the one already there if any), forgetting the least recently used
+        beyond MAX_CACHED and their locks when nobody holds them.  Called with ``_guard`` held."""
+        s = self._sessions.setdefault(session.id, session)
+        self._sessions.move_to_end(session.id)
+        while len(self._sessions) > MAX_CACHED:
+            old, _ = self._sessions.popitem(last=False)
+            lock = self._locks.get(old)
+            if lock is not None and not lock.locked():
+                del self._locks[old]
         return s
 
     def sessions(self, *, offset: int = 0, limit: int | None = None) -> list[dict[str, Any]]:
@@ -167,7 +187,7 @@ class Workbench:
         self.store.save_header(session)
         self._record(session, gen, "start", gen.settings)
         with self._guard:
-            self._sessions[session.id] = session
+            self._remember(session)
         return session
 
     def _record(self, session: Session, gen: Generation | None, operation: str, settings: Mapping[str, Any]) -> None:
@@ -175,8 +195,9 @@ class Workbench:
         self.store.record(session.id, saved, session.head, operation, settings)
 
     def _operate(self, session_id: str, operation: str, settings: Mapping[str, Any], call) -> Generation:  # noqa: ANN001
-        s = self.session(session_id)
+        self.session(session_id)  # NotFoundError before a lock is made for an unknown id
         with self._lock(session_id):
+            s = self.session(session_id)  # under the lock: as the last operation left it
             check = self._checker(s) if s.check else None
             gen = call(s, check)
             self._record(s, gen, operation, settings)
@@ -219,8 +240,9 @@ class Workbench:
 
     def check(self, session_id: str, generation: int | None = None, *, again: bool = False) -> Generation:
         """The generation with every member's verdict (dry runs for those not yet checked, or all with ``again``)."""
-        s = self.session(session_id)
+        self.session(session_id)
         with self._lock(session_id):
+            s = self.session(session_id)
             gen = s.generation(generation)
             todo = [v for v in gen.members if again or v.verdict is None]
             if todo:
@@ -296,8 +318,9 @@ class Workbench:
     # -- committing ------------------------------------------------------------------
     def commit(self, session_id: str, ref: str, *, author: str = "", message: str = "") -> tuple[int, Variant]:
         """Propagate a variant's values for real: one propagation, one revision, recorded on the variant."""
-        s = self.session(session_id)
+        self.session(session_id)
         with self._lock(session_id):
+            s = self.session(session_id)
             v = s.variant(ref)
             revision = self.network.commit(s.values(v.genes), author=author or s.author or "evolution",
                                            message=message or f"evolution session {s.id}: variant {v.id}")

@@ -24,6 +24,7 @@ from loom.evolution.v1 import evolution_pb2 as epb
 from loom.evolution.v1 import evolution_pb2_grpc
 from loom.models.evolution import (
     MAX_COUNT,
+    MAX_NAME_LENGTH,
     Generation,
     GeneSpec,
     Phenotype,
@@ -204,6 +205,8 @@ class EvolutionServicer(evolution_pb2_grpc.EvolutionServiceServicer):
     @rpc
     def StartSession(self, request, context):  # noqa: N802, ANN001
         kind = request.WhichOneof("spec_source")
+        if len(request.spec_name) > MAX_NAME_LENGTH:
+            raise ValidationError([f"spec_name: {len(request.spec_name)} characters, more than {MAX_NAME_LENGTH}"])
         who = request.spec_name or "gene spec"
         if kind == "spec":
             spec = spec_from_pb(request.spec, who=who)
@@ -212,6 +215,7 @@ class EvolutionServicer(evolution_pb2_grpc.EvolutionServiceServicer):
         else:
             raise ValidationError(["StartSession: give a gene spec (spec or spec_yaml)"])
         count = variant_count(request)
+        spec_to_pb(spec)  # the spec fits the wire before anything is stored
         s = self.workbench.start(spec, seed=_opt(request, "seed"), rate=request.rate if request.HasField("rate")
                                  else 1.0, count=count, check=request.check_verdicts,
                                  author=request.author or context.peer(), momentum=_opt(request, "momentum"))
@@ -253,6 +257,8 @@ class EvolutionServicer(evolution_pb2_grpc.EvolutionServiceServicer):
 
     @rpc
     def MateVariants(self, request, context):  # noqa: N802, ANN001
+        if request.mode not in MODES:
+            raise ValidationError([f"mode: {request.mode} is not a MatingMode"])
         g = self.workbench.mate(request.session_id, list(request.parents), mode=MODES[request.mode],
                                 weights=list(request.weights), by_gene=request.by_gene,
                                 count=variant_count(request))
