@@ -310,7 +310,10 @@ class _Compiler:
         value = node.value
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.fail(f"the constant {self.segment(node)} is not a number")
-        number = float(value)
+        try:
+            number = float(value)
+        except OverflowError:
+            raise self.fail(f"the constant {self.segment(node)[:40]} is too large") from None
         return _Node(lambda v: number, NUMBER, self.segment(node))
 
     def _Name(self, node: ast.Name) -> _Node:

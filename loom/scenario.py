@@ -126,7 +126,8 @@ class ScenarioError(ProjectError):
 
 
 def _plain(node: yaml.Node) -> Any:
-    return yaml.safe_load(yaml.serialize(node))
+    """The plain Python value of a node (safe tags only; yaml.YAMLError for others)."""
+    return yaml.constructor.SafeConstructor().construct_object(node, deep=True)
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -155,7 +156,12 @@ def load_scenario(path: str | Path) -> Scenario:
     steps_node = top.get("steps")
     if not isinstance(steps_node, yaml.SequenceNode):
         raise ProjectError(file, _line(steps_node or root), "'steps' must be a list of steps")
-    steps = [_step(file, i, node) for i, node in enumerate(steps_node.value, 1)]
+    try:
+        steps = [_step(file, i, node) for i, node in enumerate(steps_node.value, 1)]
+    except yaml.YAMLError as exc:  # a value of a tag no safe loader constructs (!!python/object ...)
+        mark = getattr(exc, "problem_mark", None)
+        raise ProjectError(file, mark.line + 1 if mark else None,
+                           f"not valid YAML: {getattr(exc, 'problem', None) or exc}") from None
     project = top["project"].value if "project" in top else ""
     return Scenario(file, steps, project)
 

@@ -87,6 +87,12 @@ def test_a_quantity_raised_to_a_large_power_is_refused(text, message):
     assert info.value.message == message
 
 
+def test_a_constant_too_large_for_a_float_is_refused():
+    with pytest.raises(ExpressionError) as info:
+        expr.parse("a.x + " + "9" * 400)
+    assert info.value.message == f'"a.x + {"9" * 400}": the constant {"9" * 40} is too large'
+
+
 def test_a_dimensionless_power_is_only_numbers():
     assert float(expr.parse("a.n ** 9**9**9").evaluate({"a.n": 2.0})) == float("inf")
 
