@@ -567,3 +567,39 @@ def test_fuzzed_cli_calls_end_with_one_line_and_change_nothing(up):
         if run.client.head() != before:
             failures.append(f"loom {' '.join(args)[:100]}: the head moved")
     assert not failures, "\n".join(failures)
+
+
+def test_the_measured_freezes_are_refused_at_once_by_name(up, evolution):
+    """The requests that froze services before the limits: each refused within the deadline, naming the input."""
+    run = up(PROJECT)
+    service = evolution(run.solver)
+    solver = solver_pb2_grpc.SolverServiceStub(grpc.insecure_channel(run.solver))
+    evo = evolution_pb2_grpc.EvolutionServiceStub(grpc.insecure_channel(service.address))
+    long_unit = "m" * 60_000
+    cases = [
+        (lambda: list(solver.Propagate(solver_pb2.PropagateRequest(changes=[solver_pb2.Change(
+            path="probe.length", value=parameter_pb2.Value(real=1.0), unit="m**9**9**9")]), timeout=DEADLINE)),
+         "probe.length: unit 'm**9**9**9': exponent 387420489 is larger than 64"),
+        (lambda: list(solver.Propagate(solver_pb2.PropagateRequest(changes=[solver_pb2.Change(
+            path="probe.length", value=parameter_pb2.Value(real=1.0), unit=long_unit)]), timeout=DEADLINE)),
+         f"probe.length: unit {long_unit[:40]!r}... is 60000 characters long, more than 256"),
+        (lambda: evo.StartSession(epb.StartSessionRequest(spec_yaml=SPEC.replace(
+            '"sink.result <= 1e6"', '"sink.result >= 9**9**9 m"')), timeout=DEADLINE),
+         "gene spec: constraint 'sink.result >= 9**9**9 m': quantity '9**9**9 m': exponent 387420489 is larger "
+         "than 64"),
+        (lambda: evo.StartSession(epb.StartSessionRequest(spec_yaml=LAUGHS + "name: *l8\n" + SPEC.split("\n", 1)[1]),
+                                  timeout=DEADLINE),
+         "gene spec: too large (line 5): the aliases stand for more than 10000 nodes (*l3 alone for 7381)"),
+        (lambda: evo.StartSession(epb.StartSessionRequest(spec_yaml=SPEC.replace("max_resamples: 2",
+                                                                                  "max_resamples: 1000000000000")),
+                                  timeout=DEADLINE),
+         "gene spec: max_resamples must be an integer from 0 to 100, got 1000000000000"),
+    ]
+    sessions = len(evo.ListSessions(epb.ListSessionsRequest(page_size=1000), timeout=DEADLINE).sessions)
+    head = run.client.head()
+    for send, message in cases:
+        with pytest.raises(grpc.RpcError) as info:
+            send()
+        assert (info.value.code(), info.value.details()) == (C.INVALID_ARGUMENT, message)
+    assert len(evo.ListSessions(epb.ListSessionsRequest(page_size=1000), timeout=DEADLINE).sessions) == sessions
+    assert run.client.head() == head
