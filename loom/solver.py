@@ -351,7 +351,7 @@ class Engine:
                 magnitude, unit = parse_quantity(change.value)
                 change, kind = Change(path, magnitude, unit), ValueType.REAL
             except UnitError as exc:
-                if exc.message.startswith("unknown unit"):  # "3 mmm": the number is fine, the unit is not
+                if not exc.message.startswith("cannot read"):  # "3 mmm", "3 m**99": a number, but the unit is wrong
                     return f"{path}: {exc.message}", None, ""
         if not accepts(spec, kind):
             got = kind_word(kind) if kind is not None else type(change.value).__name__
