@@ -15,6 +15,7 @@ Every gRPC error becomes a :class:`loom.LoomError` here (see :mod:`loom._status`
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -47,29 +48,65 @@ CHANNEL_OPTIONS = [
     # A restarted service (the launcher brings a dead one back within a second) is
     # reached again quickly instead of after gRPC's default backoff of up to two minutes.
     ("grpc.initial_reconnect_backoff_ms", 100),
-    ("grpc.min_reconnect_backoff_ms", 100),
     ("grpc.max_reconnect_backoff_ms", 2000),
-    # No transparent retries: a failed model call fails its propagation whole (or goes to the next replica),
-    # and the retry machinery costs every call a little.
+    # Despite its name, the time one connection attempt (TCP, TLS, HTTP/2 settings) may take: at 100 ms a
+    # host more than about 100 ms of round trip away could never be reached.  gRPC's default; a call's own
+    # deadline still bounds how long it waits for a connection.
+    ("grpc.min_reconnect_backoff_ms", 20000),
+    # No retries on the solver's channel (and the servers, which share these options): Propagate,
+    # Revert and Resolve are not idempotent, so a call that failed is the caller's to repeat or not.
     ("grpc.enable_retries", 0),
     # Each channel its own connection: a fresh channel must not inherit the backoff of another's.
     ("grpc.use_local_subchannel_pool", 1),
 ]
 
+#: How a model call is retried: by gRPC, on UNAVAILABLE only, within the call's deadline.  Models are
+#: stateless (principle 1), so EvaluateModel and DescribeModel are idempotent and another attempt is safe;
+#: an answer the model gave (INVALID_ARGUMENT, an analysis error, ...) is never retried, nor is a call
+#: that ran out of time.  Two retries, after about 0.05 and 0.1 s: a connection that broke under a call
+#: (reset, closed by a middlebox, a host's graceful shutdown) is replaced and the call goes again; a host
+#: that is down fails the call within about 0.15 s, well before the launcher has restarted it, so that a
+#: model that died fails its propagation by name.  docs/decisions.md says why these numbers.
+MODEL_RETRY_POLICY = {
+    "maxAttempts": 3,
+    "initialBackoff": "0.05s",
+    "maxBackoff": "0.1s",
+    "backoffMultiplier": 2,
+    "retryableStatusCodes": ["UNAVAILABLE"],
+}
+MODEL_SERVICE = "loom.v1.ModelService"
+MODEL_SERVICE_CONFIG = {"methodConfig": [{
+    "name": [{"service": MODEL_SERVICE, "method": "EvaluateModel"},
+             {"service": MODEL_SERVICE, "method": "DescribeModel"}],
+    "retryPolicy": MODEL_RETRY_POLICY,
+}]}
+MODEL_CHANNEL_OPTIONS = [
+    *(option for option in CHANNEL_OPTIONS if option[0] != "grpc.enable_retries"),
+    ("grpc.enable_retries", 1),
+    ("grpc.service_config", json.dumps(MODEL_SERVICE_CONFIG)),
+    # this configuration, never one published in DNS for the host's name
+    ("grpc.service_config_disable_resolution", 1),
+    # gRPC keeps what it sent for a retry only up to this size (256 KiB by default) and sends a bigger
+    # request once: up to the message limit, so that a model's blob inputs are retried like the rest.
+    ("grpc.per_rpc_retry_buffer_size", MAX_MESSAGE_BYTES),
+]
 
-def channel(address: str, credentials: Credentials | None = None, *, server_name: str = "") -> grpc.Channel:
+
+def channel(address: str, credentials: Credentials | None = None, *, server_name: str = "",
+            options: Sequence[tuple[str, Any]] = CHANNEL_OPTIONS) -> grpc.Channel:
     """A channel to ``address`` with Loom's message limits: TLS when ``credentials`` has a CA, else plaintext.
 
     ``server_name`` is the identity the server must prove (its certificate's name: ``solver``, a model's
-    name), whatever address it is reached at; empty: the host of ``address``.
+    name), whatever address it is reached at; empty: the host of ``address``.  ``options``: the channel's
+    options, :data:`CHANNEL_OPTIONS` (no retries) unless given (:data:`MODEL_CHANNEL_OPTIONS` for a model).
     """
     if credentials is None or not credentials.tls:
-        return grpc.insecure_channel(address, options=CHANNEL_OPTIONS)
+        return grpc.insecure_channel(address, options=list(options))
     ca, key, cert = credentials.read()
     creds = grpc.ssl_channel_credentials(root_certificates=ca, private_key=key, certificate_chain=cert)
     if credentials.token:
         creds = grpc.composite_channel_credentials(creds, grpc.access_token_call_credentials(credentials.token))
-    options = [*CHANNEL_OPTIONS, *([("grpc.ssl_target_name_override", server_name)] if server_name else [])]
+    options = [*options, *([("grpc.ssl_target_name_override", server_name)] if server_name else [])]
     return grpc.secure_channel(address, creds, options=options)
 
 
@@ -91,37 +128,35 @@ class GrpcModelClient(ModelClient):
         self._renew_lock = threading.Lock()
 
     def _call(self, method: str, request, timeout: float | None):  # noqa: ANN001, ANN202
-        """``method`` on the host; a call that finds it unreachable is tried once more on a fresh channel.
+        """``method`` on the host, retried by gRPC on UNAVAILABLE (:data:`MODEL_RETRY_POLICY`) within ``timeout``.
 
-        A host the launcher restarted serves again within a second or two, but a channel
-        that failed to reach it meanwhile waits out its reconnection backoff first; a fresh
-        channel connects at once.  Models are stateless, so the second call is safe; a host
-        that is really down fails it as fast as the first.
+        A call that fails for want of the host (UNAVAILABLE after its retries, or out of time)
+        leaves its channel suspect: waiting out a reconnection backoff, or on a connection
+        that a dead link left half-open.  The next call goes on a fresh channel, which
+        connects at once: a host the launcher restarted, or a link that came back, is
+        reached by the very next call.  Nothing is retried here; only the channel is renewed.
         """
         stub = self._stub
         try:
             return getattr(stub, method)(request, timeout=timeout)
         except grpc.RpcError as exc:
-            if exc.code() != grpc.StatusCode.UNAVAILABLE:  # type: ignore[attr-defined]
-                raise to_exception(exc, model=self.name) from exc
-        stub = self._renew(stub)
-        try:
-            return getattr(stub, method)(request, timeout=timeout)
-        except grpc.RpcError as exc:
+            code = exc.code()  # type: ignore[attr-defined]
+            if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED):
+                self._renew(stub)
             raise to_exception(exc, model=self.name) from exc
 
-    def _renew(self, failed) -> model_pb2_grpc.ModelServiceStub:  # noqa: ANN001
+    def _renew(self, failed) -> None:  # noqa: ANN001
         with self._renew_lock:
-            if self._stub is failed:  # the first caller to find it unreachable renews it for the others
+            if self._stub is failed:  # the first caller to find it failing renews it for the others
                 for old in self._retired:
                     old.close()
                 self._retired = [self._channel]
                 self._channel = self._connect()
                 self._stub = model_pb2_grpc.ModelServiceStub(self._channel)
-            return self._stub
 
     def _connect(self) -> grpc.Channel:
-        return channel(self.address, self.credentials, server_name=self.name if self.credentials else "")
+        return channel(self.address, self.credentials, server_name=self.name if self.credentials else "",
+                       options=MODEL_CHANNEL_OPTIONS)
 
     def describe(self, *, timeout: float | None = 10.0) -> Interface:
         if self._interface is None:
