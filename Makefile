@@ -10,7 +10,7 @@ HEALTH_PROBE_VERSION := v0.4.63
 NODE_HOST := tests/integration/hosts/node
 export PATH := $(CURDIR)/$(BIN):$(TOOLS):$(PATH)
 
-.PHONY: setup proto tools mbpoll node-hosts lint contract-release test test-unit test-integration demo bench dist clean
+.PHONY: setup proto tools mbpoll netns-tools node-hosts lint contract-release test test-unit test-integration demo bench dist clean
 
 setup: $(VENV)/.installed proto
 
@@ -27,11 +27,16 @@ $(VENV)/.installed: requirements.lock pyproject.toml
 proto: $(VENV)/.installed
 	$(BIN)/python scripts/gen_proto.py
 
-# buf lints the contract; grpcurl, grpc-health-probe and mbpoll are the stock tools the tests use.
-tools: $(TOOLS)/buf $(TOOLS)/grpcurl $(TOOLS)/grpc-health-probe mbpoll
+# buf lints the contract; grpcurl, grpc-health-probe and mbpoll are the stock tools the tests use;
+# ip, ss (iproute2) and nft (nftables) make the network namespaces of tests/integration/test_network.py.
+tools: $(TOOLS)/buf $(TOOLS)/grpcurl $(TOOLS)/grpc-health-probe mbpoll netns-tools
 mbpoll:
 	@command -v mbpoll >/dev/null || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mbpoll; } \
 	  || echo "make: could not install mbpoll (needs root and Debian's packages); its Modbus test will be skipped"
+netns-tools:
+	@{ command -v ip && command -v ss && command -v nft; } >/dev/null || { apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq iproute2 nftables; } \
+	  || echo "make: could not install iproute2 and nftables (needs root and Debian's packages); the namespace tests will be skipped"
 $(TOOLS)/buf:
 	GOBIN=$(TOOLS) GOFLAGS=-mod=mod go install github.com/bufbuild/buf/cmd/buf@$(BUF_VERSION)
 $(TOOLS)/grpcurl:
