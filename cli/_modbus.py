@@ -37,6 +37,9 @@ def register(subparsers: Any) -> None:
     s.add_argument("--host", default=None, help="the address to bind (default: the map's server.host, else 127.0.0.1)")
     s.add_argument("--port", type=int, default=None, help="the port (default: the map's server.port, else 5020; "
                                                           "0 for any free one)")
+    s.add_argument("--insecure", action="store_true",
+                   help="serve on an address other than loopback: Modbus TCP has neither encryption nor "
+                        "authentication, so anyone who reaches it may write the writable entries")
     s.add_argument("-v", "--verbose", action="store_true", help="log every refresh")
     q = sub.add_parser("poll", help="poll a Modbus TCP device and push changed values into the project",
                        description="Read a device's mapped registers at an interval and push the values that "
@@ -80,8 +83,15 @@ def _stop_event() -> asyncio.Event:
 
 def cmd_serve(args: argparse.Namespace) -> int:
     """``loom modbus serve MAP``."""
-    regmap, client, specs = _setup(args)
+    from loom.services._server import is_loopback
+
+    regmap = load_map(args.map)
     host = args.host or regmap.server.host
+    if not is_loopback(host) and not args.insecure:
+        raise LoomError(f"refusing to serve Modbus TCP on {host}: it has neither encryption nor authentication, so "
+                        "anyone who reaches it could write the project's inputs (limit writes with an entry's "
+                        "write: [addresses], and pass --insecure)")
+    regmap, client, specs = _setup(args, regmap)
     port = regmap.server.port if args.port is None else args.port
     log = logging.getLogger("loom.modbus.server")
 
