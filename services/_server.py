@@ -14,11 +14,20 @@ port that answers only the standard health service, for probes and `loom
 status`.  Certificates are read again when their files change or on SIGHUP,
 without a restart.  Without TLS a server binds loopback only, unless
 ``--insecure`` says otherwise.
+
+Asynchronous.  ``create_server(asynchronous=True)`` (the solver) serves on
+``grpc.aio`` instead, on an event loop of its own thread: a handler written as
+``async def`` (a long-lived stream: WatchRevisions) runs on the loop and holds
+no thread however many are open, every other handler runs as before in the pool
+of ``workers``, and health answers on the loop, so neither streams nor a pool
+busy with propagations keep it from answering.  :class:`Served` starts and
+stops either kind the same way.
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import ipaddress
 import logging
 import os
@@ -30,6 +39,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import grpc
+from grpc_health.v1 import _async as health_async
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection, reflection_pb2, reflection_pb2_grpc
 
@@ -38,7 +48,7 @@ from loom.access import TokenStore
 from loom.client import CHANNEL_OPTIONS
 from loom.credentials import Credentials
 
-from ._auth import Authorize, Guard
+from ._auth import AsyncGuard, Authorize, Guard
 
 #: Seconds in-flight calls get to finish after SIGTERM.
 DEFAULT_GRACE = 5.0
@@ -191,24 +201,83 @@ class _Reloading:
         return config
 
 
+class _EventLoop:
+    """An asyncio event loop on a thread of its own, where an asynchronous server runs."""
+
+    def __init__(self) -> None:
+        self.loop = asyncio.new_event_loop()
+        self.thread = threading.Thread(target=self.loop.run_forever, name="loom-aio", daemon=True)
+        self.thread.start()
+
+    def run(self, coroutine):  # noqa: ANN001, ANN201
+        """Run ``coroutine`` on the loop and return its result; from the loop's own thread, only schedule it."""
+        future = asyncio.run_coroutine_threadsafe(coroutine, self.loop)
+        if threading.current_thread() is self.thread:
+            return None
+        return future.result()
+
+    def close(self) -> None:
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self.thread.join()
+        self.loop.close()
+
+
+class _LoopHealth:
+    """The asyncio health servicer behind the sync one's ``set`` and ``enter_graceful_shutdown``, from any thread."""
+
+    def __init__(self, servicer: health_async.HealthServicer, loop: _EventLoop) -> None:
+        self.servicer = servicer
+        self._loop = loop
+
+    def set(self, service: str, status: health_pb2.HealthCheckResponse.ServingStatus) -> None:
+        self._loop.run(self.servicer.set(service, status))
+
+    def enter_graceful_shutdown(self) -> None:
+        self._loop.run(self.servicer.enter_graceful_shutdown())
+
+
 @dataclass
 class Served:
     """A server built by :func:`create_server`, not yet started."""
 
-    server: grpc.Server
+    server: grpc.Server | grpc.aio.Server
     #: The main port: mutual TLS when secured, else plaintext.
     port: int
-    health: health.HealthServicer
+    #: ``set(service, status)`` and ``enter_graceful_shutdown()``, from any thread.
+    health: health.HealthServicer | _LoopHealth
     #: The plaintext health-only port and the token port (0: none).
     health_port: int = 0
     token_port: int = 0
     #: One per TLS port: each of gRPC's credentials keeps the configuration it last fetched.
     reloading: list[_Reloading] = field(default_factory=list, repr=False)
+    #: Called when the server starts to stop, before in-flight calls get their grace (end long-lived streams).
+    stopping: list[Callable[[], None]] = field(default_factory=list, repr=False)
+    #: An asynchronous server's event loop and the pool of its sync handlers.
+    loop: _EventLoop | None = field(default=None, repr=False)
+    pool: futures.ThreadPoolExecutor | None = field(default=None, repr=False)
 
     def reload(self) -> None:
         """Read the certificates again at the next connection to each port."""
         for r in self.reloading:
             r.forced.set()
+
+    def start(self) -> None:
+        if self.loop is not None:
+            self.loop.run(self.server.start())
+        else:
+            self.server.start()
+
+    def stop(self, grace: float | None) -> None:
+        """Refuse new calls, give those in flight ``grace`` seconds, then cancel them; returns once stopped."""
+        for callback in self.stopping:
+            callback()
+        if self.loop is None:
+            self.server.stop(grace).wait()
+            return
+        self.loop.run(self.server.stop(grace))
+        if self.pool is not None:
+            self.pool.shutdown(wait=False, cancel_futures=True)
+        self.loop.close()
 
 
 def create_server(
@@ -220,23 +289,39 @@ def create_server(
     insecure: bool = False,
     health_port: int = -1,
     token_port: int = -1,
+    asynchronous: bool = False,
 ) -> Served:
     """A server bound to ``address`` with ``register``'s services, health and reflection.
 
     ``register`` adds the servicers and returns their full service names.  With
     ``security`` the port is mutual TLS and every call is authenticated; a
     ``health_port`` or ``token_port`` >= 0 opens that listener too (0: any free port).
+    ``asynchronous``: a ``grpc.aio`` server on an event loop of its own (the module's docstring).
     """
     host = address.rpartition(":")[0]
     check_exposure(host, security, insecure)
     if token_port >= 0 and (security is None or not security.tokens):
         raise LoomError("--token-port needs TLS and a token store (--tokens)")
-    interceptors = [security.guard()] if security is not None else []
-    server = grpc.server(futures.ThreadPoolExecutor(max_workers=workers),
-                         options=[*CHANNEL_OPTIONS, ("grpc.so_reuseport", 0)], interceptors=interceptors)
+    loop: _EventLoop | None = None
+    pool = futures.ThreadPoolExecutor(max_workers=workers, thread_name_prefix="loom-rpc")
+    health_servicer: health.HealthServicer | _LoopHealth
+    options = [*CHANNEL_OPTIONS, ("grpc.so_reuseport", 0)]  # a port taken is an error, not a shared port
+    if asynchronous:
+        loop = _EventLoop()
+        guard = AsyncGuard(pool, security.guard() if security is not None else None)
+
+        async def build() -> grpc.aio.Server:  # the server belongs to the loop it is made on
+            return grpc.aio.server(migration_thread_pool=pool, options=options, interceptors=[guard])
+        server = loop.run(build())
+        aio_health = health_async.HealthServicer()
+        health_pb2_grpc.add_HealthServicer_to_server(aio_health, server)
+        health_servicer = _LoopHealth(aio_health, loop)
+    else:
+        server = grpc.server(pool, options=options,
+                             interceptors=[security.guard()] if security is not None else [])
+        health_servicer = health.HealthServicer()
+        health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
     names = list(register(server))
-    health_servicer = health.HealthServicer()
-    health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
     for name in names:
         health_servicer.set(name, health_pb2.HealthCheckResponse.SERVING)
     health_servicer.set("", health_pb2.HealthCheckResponse.SERVING)
@@ -260,7 +345,7 @@ def create_server(
         return port
 
     port = bind(address, client_certificates=True if security is not None else None)
-    served = Served(server, port, health_servicer, reloading=reloading)
+    served = Served(server, port, health_servicer, reloading=reloading, loop=loop, pool=pool if loop else None)
     if token_port >= 0:
         # the same certificate, no client certificate asked for: the Guard then requires a token
         served.token_port = bind(f"{host}:{token_port}", client_certificates=False)
@@ -273,15 +358,17 @@ def create_server(
 REFLECTION_V1 = "grpc.reflection.v1.ServerReflection"
 
 
-def enable_reflection(names: Sequence[str], server: grpc.Server) -> None:
+def enable_reflection(names: Sequence[str], server: grpc.Server | grpc.aio.Server) -> None:
     """Server reflection as ``grpc.reflection.v1`` and ``v1alpha``, so old and new tools (grpcurl) both work.
 
     grpcio-reflection implements v1alpha only; v1 is the same protocol under a new
     package (the messages are identical field for field), so the one servicer
-    answers both, v1 through a generic handler with v1alpha's codecs.
+    answers both, v1 through a generic handler with v1alpha's codecs.  An asyncio
+    server gets the asyncio servicer, which holds no thread for a stream.
     """
     listed = [*names, reflection.SERVICE_NAME, REFLECTION_V1]
-    servicer = reflection.ReflectionServicer(listed)
+    servicer = reflection.aio.ReflectionServicer(listed) if isinstance(server, grpc.aio.Server) \
+        else reflection.ReflectionServicer(listed)
     reflection_pb2_grpc.add_ServerReflectionServicer_to_server(servicer, server)
     server.add_generic_rpc_handlers((grpc.method_handlers_generic_handler(REFLECTION_V1, {
         "ServerReflectionInfo": grpc.stream_stream_rpc_method_handler(
@@ -323,8 +410,8 @@ def serve_until_signalled(
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGHUP, _reload)
-    server, port = served.server, served.port
-    server.start()
+    port = served.port
+    served.start()
     if port_file:
         for suffix, extra in ((".health", served.health_port), (".token", served.token_port)):
             if extra:
@@ -335,7 +422,7 @@ def serve_until_signalled(
              f", health on {served.health_port}" if served.health_port else "")
     stopped.wait()
     served.health.enter_graceful_shutdown()
-    server.stop(grace).wait()
+    served.stop(grace)
     if on_stop is not None:
         on_stop()
     log.info("stopped")
