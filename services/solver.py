@@ -13,6 +13,9 @@ call, response out; Loom errors become gRPC statuses in :mod:`loom._status`.
 from __future__ import annotations
 
 import argparse
+import asyncio
+import collections
+import contextlib
 import dataclasses
 import functools
 import logging
@@ -20,18 +23,21 @@ import queue
 import sys
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import AsyncIterator, Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import grpc
+from google.protobuf import any_pb2
+from google.rpc import error_details_pb2, status_pb2
 from grpc_health.v1 import health_pb2
 from grpc_health.v1.health import HealthServicer
+from grpc_status import rpc_status
 
 from loom import codec, pki
 from loom.access import TOKENS, Identity, Security
 from loom._exceptions import IncompatibleModel, LoomError, ModelTimeout, ModelUnavailable
-from loom._status import status_proto
+from loom._status import DOMAIN, status_of, status_proto
 from loom.client import GrpcModelClient, ReplicatedModelClient
 from loom.codec import duration, from_proto, to_proto
 from loom.credentials import Credentials
@@ -63,8 +69,10 @@ from ._server import (
 
 log = logging.getLogger("loom.solver")
 
-#: Worker threads of the solver's server (watch streams each hold one).
+#: Worker threads of the solver's server: its unary calls and propagations (watch streams hold none).
 SOLVER_WORKERS = 64
+#: Revisions a watcher may leave unread (beyond what the connection holds) before its stream is ended.
+WATCH_BUFFER = 256
 #: Seconds the solver waits for every model to answer at start-up.
 CONNECT_TIMEOUT = 60.0
 _DONE = object()
@@ -119,11 +127,128 @@ def _author(request, context) -> str:  # noqa: ANN001
     return request.author or context.peer()
 
 
+class WatcherTooSlow(Exception):
+    """A watcher left more revisions unread than its buffer holds."""
+
+
+class _Stopping(Exception):
+    """The solver is stopping: the watch streams end."""
+
+
+class _Watcher:
+    """One WatchRevisions stream's revisions not yet sent."""
+
+    def __init__(self, start: int) -> None:
+        #: The feed's head when it subscribed: every later revision comes through :attr:`pending`.
+        self.start = start
+        self.pending: collections.deque[tuple[int, spb.WatchRevisionsResponse | None]] = collections.deque()
+        self.dropped = False  # it fell a buffer behind
+        self.ended = False  # the solver is stopping
+        self.wakeup = asyncio.Event()
+
+
+class RevisionFeed:
+    """Every commit, once, to every WatchRevisions stream: one thread follows the engine, the streams wait on the loop.
+
+    The thread waits for the engine's next commit, reads the revision from the journal
+    and renders it once (when anyone watches), and hands it to the event loop, which
+    appends it to each watcher's buffer.  A watcher holds no thread.  Its buffer holds
+    at most ``buffer`` revisions beyond what the connection's flow control lets through;
+    one more and the watcher is dropped: its buffer emptied at once, its stream ended
+    with RESOURCE_EXHAUSTED after what is already in flight (docs/decisions.md).
+    """
+
+    def __init__(self, engine: Engine, render: Callable[[int], spb.WatchRevisionsResponse], *,
+                 buffer: int = WATCH_BUFFER) -> None:
+        self.engine = engine
+        self.render = render
+        self.buffer = max(1, buffer)
+        #: The last revision handed to the watchers (changed on the loop only).
+        self.head = engine.head
+        self._watchers: set[_Watcher] = set()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stopped = threading.Event()
+
+    def start(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._loop = loop
+        threading.Thread(target=self._follow, name="loom-revisions", daemon=True).start()
+
+    def stop(self) -> None:
+        """End every stream (the solver is stopping); from any thread."""
+        self._stopped.set()
+        if self._loop is not None and not self._loop.is_closed():
+            self._loop.call_soon_threadsafe(self._end_all)
+
+    def _follow(self) -> None:
+        last = self.head
+        while not self._stopped.is_set():
+            head = self.engine.wait_for_revision(last, timeout=1.0)
+            for revision in range(last + 1, head + 1):
+                message = None
+                if self._watchers:  # else one that subscribes meanwhile reads it itself
+                    try:
+                        message = self.render(revision)
+                    except Exception:  # noqa: BLE001 - each watcher reads it again, and reports what fails
+                        log.exception("revision %d not read for the watchers", revision)
+                try:
+                    self._loop.call_soon_threadsafe(self._publish, revision, message)  # type: ignore[union-attr]
+                except RuntimeError:  # the loop closed: the server stopped
+                    return
+            last = head
+
+    # on the loop
+    def _publish(self, revision: int, message: spb.WatchRevisionsResponse | None) -> None:
+        self.head = revision
+        for watcher in list(self._watchers):
+            if len(watcher.pending) >= self.buffer:
+                watcher.pending.clear()
+                watcher.dropped = True
+                self._watchers.discard(watcher)
+            else:
+                watcher.pending.append((revision, message))
+            watcher.wakeup.set()
+
+    def _end_all(self) -> None:
+        for watcher in self._watchers:
+            watcher.ended = True
+            watcher.wakeup.set()
+
+    @contextlib.contextmanager
+    def subscribe(self) -> Iterator[_Watcher]:
+        watcher = _Watcher(self.head)
+        watcher.ended = self._stopped.is_set()
+        self._watchers.add(watcher)
+        try:
+            yield watcher
+        finally:
+            self._watchers.discard(watcher)
+
+    async def next(self, watcher: _Watcher) -> tuple[int, spb.WatchRevisionsResponse | None]:
+        """The watcher's next revision (and its message, if the feed read it); waits for it."""
+        while not watcher.pending:
+            if watcher.dropped:
+                raise WatcherTooSlow()
+            if watcher.ended:
+                raise _Stopping()
+            watcher.wakeup.clear()
+            await watcher.wakeup.wait()
+        return watcher.pending.popleft()
+
+
+def _abort_status(code: grpc.StatusCode, reason: str, message: str, **metadata: str) -> grpc.Status:
+    info = error_details_pb2.ErrorInfo(reason=reason, domain=DOMAIN, metadata=metadata)
+    detail = any_pb2.Any()
+    detail.Pack(info)
+    return rpc_status.to_status(status_pb2.Status(code=code.value[0], message=message, details=[detail]))
+
+
 class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
     """``loom.v1.SolverService`` over an :class:`Engine`: request in, engine call, response out."""
 
-    def __init__(self, engine: Engine) -> None:
+    def __init__(self, engine: Engine, *, watch_buffer: int = WATCH_BUFFER) -> None:
         self.engine = engine
+        #: Started by :func:`build_server` on the server's event loop.
+        self.feed = RevisionFeed(engine, self._watched, buffer=watch_buffer)
 
     def _revision_info(self, record, *, include_changes: bool) -> spb.RevisionInfo:  # noqa: ANN001
         info = spb.RevisionInfo(revision=record.revision, author=record.author, message=record.message,
@@ -204,15 +329,42 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
         if failure:
             raise failure[0]
 
-    @rpc
-    def WatchRevisions(self, request, context):  # noqa: N802, ANN001
+    def _watched(self, revision: int) -> spb.WatchRevisionsResponse:
+        record = self.engine.journal.revision(revision)
+        return spb.WatchRevisionsResponse(revision=self._revision_info(record, include_changes=True))
+
+    async def WatchRevisions(self, request, context) -> AsyncIterator[spb.WatchRevisionsResponse]:  # noqa: N802, ANN001
+        """On the event loop, holding no thread (:class:`RevisionFeed`); the headers go as soon as it is subscribed."""
+        loop = asyncio.get_running_loop()
         last = request.after_revision if request.HasField("after_revision") else self.engine.head
-        while context.is_active():
-            head = self.engine.wait_for_revision(last, timeout=1.0)
-            while last < head and context.is_active():
-                last += 1
-                record = self.engine.journal.revision(last)
-                yield spb.WatchRevisionsResponse(revision=self._revision_info(record, include_changes=True))
+        try:
+            with self.feed.subscribe() as watcher:
+                await context.send_initial_metadata(())
+                for revision in range(last + 1, watcher.start + 1):  # committed before it subscribed: the journal
+                    yield await loop.run_in_executor(None, self._watched, revision)
+                    last = revision
+                while True:
+                    revision, message = await self.feed.next(watcher)
+                    if revision > last:
+                        yield message or await loop.run_in_executor(None, self._watched, revision)
+                        last = revision
+        except WatcherTooSlow:
+            unread = self.feed.head - last
+            status = _abort_status(
+                grpc.StatusCode.RESOURCE_EXHAUSTED, "WATCHER_TOO_SLOW",
+                f"watcher too slow: {unread} revisions unread; watch again with after_revision={last}",
+                unread=str(unread), after_revision=str(last))
+        except _Stopping:
+            status = _abort_status(grpc.StatusCode.UNAVAILABLE, "SOLVER_STOPPING", "the solver is stopping",
+                                   after_revision=str(last))
+        except LoomError as exc:
+            status = status_of(exc)
+        except Exception as exc:  # noqa: BLE001 - a bug: still a status, as @rpc does for the others
+            if context.done():
+                return
+            log.exception("WatchRevisions failed")
+            status = status_of(LoomError(f"WatchRevisions failed: {type(exc).__name__}: {exc}"))
+        await context.abort(status.code, status.details, tuple(status.trailing_metadata))
 
     @rpc
     def ListRevisions(self, request, context):  # noqa: N802, ANN001
@@ -362,15 +514,20 @@ def authorizer(security: Security) -> Authorize:
 
 def build_server(engine: Engine, *, address: str = "127.0.0.1:0", workers: int = SOLVER_WORKERS,
                  security: ServerSecurity | None = None, insecure: bool = False, health_port: int = -1,
-                 token_port: int = -1) -> Served:
-    servicer = SolverServicer(engine)
+                 token_port: int = -1, watch_buffer: int = WATCH_BUFFER) -> Served:
+    """The solver's server: asynchronous, so that watchers hold no thread and health answers whatever runs."""
+    servicer = SolverServicer(engine, watch_buffer=watch_buffer)
 
     def register(server: grpc.Server) -> Sequence[str]:
         solver_pb2_grpc.add_SolverServiceServicer_to_server(servicer, server)
         return [spb.DESCRIPTOR.services_by_name["SolverService"].full_name]
 
-    return create_server(address, register, workers=workers, security=security, insecure=insecure,
-                         health_port=health_port, token_port=token_port)
+    served = create_server(address, register, workers=workers, security=security, insecure=insecure,
+                           health_port=health_port, token_port=token_port, asynchronous=True)
+    assert served.loop is not None
+    servicer.feed.start(served.loop.loop)
+    served.stopping.append(servicer.feed.stop)
+    return served
 
 
 def server_security(args: argparse.Namespace, project: Project) -> ServerSecurity | None:
@@ -410,8 +567,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="name=host:port of a hosted model; repeatable (env LOOM_MODELS, comma-separated)")
     parser.add_argument("--state-dir", default=env_default("state_dir", ""),
                         help="the journal's folder, instead of the project file's (env LOOM_STATE_DIR)")
-    # Every WatchRevisions and streaming Propagate holds a worker for its life: room for many watchers.
+    # Every unary call and propagation holds a worker while it runs; watchers hold none.
     add_common_flags(parser, default_port=50051, default_workers=SOLVER_WORKERS)
+    parser.add_argument("--watch-buffer", type=int, default=int(env_default("watch_buffer", str(WATCH_BUFFER))),
+                        help="revisions a watcher may leave unread before its stream is ended with "
+                             "RESOURCE_EXHAUSTED (env LOOM_WATCH_BUFFER)")
     add_token_flags(parser)
     args = parser.parse_args(argv)
     configure_logging(args.log_level)
@@ -428,7 +588,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for outcome in engine.catch_up():
             log.info("%s: revision %d, %d values", outcome.message, outcome.revision, len(outcome.changes))
         served = build_server(engine, address=f"{args.host}:{args.port}", workers=args.workers, security=security,
-                              insecure=args.insecure, health_port=args.health_port, token_port=args.token_port)
+                              insecure=args.insecure, health_port=args.health_port, token_port=args.token_port,
+                              watch_buffer=args.watch_buffer)
         watch_models(engine, served.health)
         engine.journal.announce(f"{args.host}:{served.port}")  # for whoever finds the journal held
     except (LoomError, OSError) as exc:
