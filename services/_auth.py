@@ -296,25 +296,27 @@ def _sync_in_pool(inner: Callable, check: Callable | None, pool: futures.Executo
 
     async def stream(request, context):  # noqa: ANN001, ANN202
         local = contextvars.copy_context()
-        responses = iter(await _in_pool(pool, local, start, request, SyncContext(context, loop)))
-        step: futures.Future | None = None
+        responses: list[Iterator] = []
+
+        def first(request: Any, context: SyncContext) -> Any:  # the call and its first item in one trip to the pool
+            responses.append(iter(start(request, context)))
+            return next(responses[0], _END)
+
+        step: futures.Future = pool.submit(local.run, first, request, SyncContext(context, loop))
         try:
             while True:  # one item at a time, each in the pool: between items the call holds no thread
-                step = pool.submit(local.run, next, responses, _END)
                 response = await asyncio.wrap_future(step)
                 if response is _END:
                     return
                 yield response
+                step = pool.submit(local.run, next, responses[0], _END)
         finally:
-            close = getattr(responses, "close", None)
-            if close is not None:  # once the item under way (if the call was cancelled) is done
-                def finish(_step: futures.Future | None = None) -> None:
+            def finish(_step: futures.Future) -> None:  # once the item under way (if cancelled) is done
+                close = getattr(responses[0], "close", None) if responses else None
+                if close is not None:
                     try:
                         pool.submit(local.run, close)
                     except RuntimeError:  # the pool has shut down: the server stopped
                         pass
-                if step is None:
-                    finish()
-                else:
-                    step.add_done_callback(finish)
+            step.add_done_callback(finish)
     return stream
