@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ._exceptions import LoomError, PermissionDenied
+from .pki import write_private
 
 #: The default name of the solver's identity: the only one a model host serves.
 SOLVER = "solver"
@@ -204,12 +205,7 @@ class TokenStore:
 
     def _write(self, records: Sequence[dict]) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
-        tmp.unlink(missing_ok=True)
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-        with os.fdopen(fd, "w") as f:
-            json.dump({"version": 1, "tokens": list(records)}, f, indent=2)
-        os.replace(tmp, self.path)
+        write_private(self.path, json.dumps({"version": 1, "tokens": list(records)}, indent=2).encode())
 
     def create(self, name: str, role: str, *, replace: bool = False) -> str:
         """A new token for ``name`` with ``role``; the token itself is returned once and stored only hashed."""

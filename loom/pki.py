@@ -63,7 +63,7 @@ def check_name(name: str) -> str:
     return name
 
 
-def _write_private(path: Path, data: bytes) -> None:
+def write_private(path: Path, data: bytes) -> None:
     """``data`` into ``path`` with mode 0600 from the first byte (never world-readable, not even briefly)."""
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.unlink(missing_ok=True)
@@ -111,7 +111,7 @@ def init_ca(directory: str | Path, *, project: str = "loom", force: bool = False
                            critical=True)
             .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
             .sign(key, hashes.SHA256()))
-    _write_private(d / CA_KEY, key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+    write_private(d / CA_KEY, key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
                                                  serialization.NoEncryption()))
     _write_public(d / CA_CERT, cert.public_bytes(serialization.Encoding.PEM))
     (d / CERTS).mkdir(exist_ok=True)
@@ -163,7 +163,7 @@ def issue(directory: str | Path, name: str, *, dns: Iterable[str] = (), ips: Ite
     out = paths(d, name)
     out.cert.parent.mkdir(exist_ok=True)
     # the key first: a certificate never stands beside a key that is not its own for longer than a rename
-    _write_private(out.key, key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+    write_private(out.key, key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
                                               serialization.NoEncryption()))
     _write_public(out.cert, cert.public_bytes(serialization.Encoding.PEM))
     return out
