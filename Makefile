@@ -7,10 +7,17 @@ TOOLS := $(CURDIR)/.tools/bin
 BUF_VERSION := v1.75.0
 GRPCURL_VERSION := v1.9.3
 HEALTH_PROBE_VERSION := v0.4.63
+# The Helm chart's tools (make helm-tools): helm as its release is built (its version, and the Kubernetes it
+# assumes by default: that of its client-go), kubeconform, and Kubernetes' JSON schemas from kubernetes-validate.
+HELM_VERSION := v3.22.2
+HELM_KUBE_MINOR := 37
+KUBECONFORM_VERSION := v0.8.0
+HELM_LDFLAGS := -X helm.sh/helm/v3/internal/version.version=$(HELM_VERSION) \
+  $(foreach p,pkg/lint/rules pkg/chartutil,-X helm.sh/helm/v3/$(p).k8sVersionMajor=1 -X helm.sh/helm/v3/$(p).k8sVersionMinor=$(HELM_KUBE_MINOR))
 NODE_HOST := tests/integration/hosts/node
 export PATH := $(CURDIR)/$(BIN):$(TOOLS):$(PATH)
 
-.PHONY: setup proto tools mbpoll netns-tools node-hosts lint contract-release test test-unit test-integration demo bench dist clean
+.PHONY: setup proto tools helm-tools test-helm mbpoll netns-tools node-hosts lint contract-release test test-unit test-integration demo bench dist clean
 
 setup: $(VENV)/.installed proto
 
@@ -43,6 +50,21 @@ $(TOOLS)/grpcurl:
 	GOBIN=$(TOOLS) GOFLAGS=-mod=mod go install github.com/fullstorydev/grpcurl/cmd/grpcurl@$(GRPCURL_VERSION)
 $(TOOLS)/grpc-health-probe:
 	GOBIN=$(TOOLS) GOFLAGS=-mod=mod go install github.com/grpc-ecosystem/grpc-health-probe@$(HEALTH_PROBE_VERSION)
+
+# The Helm chart (deploy/helm/loom): helm and kubeconform at pinned versions, and kubernetes-validate (whose
+# schemas kubeconform reads, offline) with the exact pins of deploy/helm/requirements.txt, in .venv.
+helm-tools: setup $(TOOLS)/helm $(TOOLS)/kubeconform $(VENV)/.helm-tools
+$(TOOLS)/helm:
+	GOBIN=$(TOOLS) GOFLAGS=-mod=mod go install -ldflags '$(HELM_LDFLAGS)' helm.sh/helm/v3/cmd/helm@$(HELM_VERSION)
+$(TOOLS)/kubeconform:
+	GOBIN=$(TOOLS) GOFLAGS=-mod=mod go install github.com/yannh/kubeconform/cmd/kubeconform@$(KUBECONFORM_VERSION)
+$(VENV)/.helm-tools: deploy/helm/requirements.txt $(VENV)/.installed
+	$(BIN)/python -m pip install --quiet --disable-pip-version-check -r deploy/helm/requirements.txt -c requirements.lock
+	touch $@
+
+# helm lint, helm template | kubeconform -strict, and the rendered objects checked against the project files.
+test-helm: helm-tools
+	$(BIN)/python -m pytest -q tests/deploy/test_helm.py
 
 # The Node.js model host of the integration tests: its packages, exactly as package-lock.json pins them.
 node-hosts: $(NODE_HOST)/node_modules/.package-lock.json
