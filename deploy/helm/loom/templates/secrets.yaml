@@ -8,7 +8,7 @@
 {{- if not (and $given $given.crt $given.key) }}{{ $missing = append $missing . }}{{ end -}}
 {{- end -}}
 {{- if or $missing (not .Values.tls.ca) -}}
-{{- fail (printf "the project is secured: the chart needs tls.ca and a certificate (tls.identities.NAME.crt, .key) for %s; make them with python deploy/helm/tls-values.py PROJECT -o tls.yaml and pass -f tls.yaml, or create the Secrets and set tls.create=false (deploy/helm/README.md)" (join ", " (ternary $identities $missing (empty $missing)))) -}}
+{{- fail (printf "the project is secured: the chart needs tls.ca and a certificate (tls.identities.NAME.crt, .key) for %s; make them with python deploy/helm/tools/tls-values.py PROJECT -o tls.yaml and pass -f tls.yaml, or create the Secrets and set tls.create=false (deploy/helm/README.md)" (join ", " (ternary $identities $missing (empty $missing)))) -}}
 {{- end -}}
 {{- range $identities }}
 {{- $given := get $.Values.tls.identities . }}

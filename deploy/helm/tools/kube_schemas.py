@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Kubernetes' JSON schemas for kubeconform, offline: from those the `kubernetes-validate` package ships.
 
-    python deploy/helm/kube_schemas.py .tools/kubernetes-json-schema 1.37.0
+    python deploy/helm/tools/kube_schemas.py .tools/kubernetes-json-schema 1.37.0
     kubeconform -strict -kubernetes-version 1.37.0 \
         -schema-location '.tools/kubernetes-json-schema/{{ .NormalizedKubernetesVersion }}-local{{ .StrictSuffix }}/{{ .ResourceKind }}{{ .KindSuffix }}.json'
 
