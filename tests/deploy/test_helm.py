@@ -405,3 +405,63 @@ def test_rendered_commands_run(helm: str, project: Path, secure_values: tuple[Pa
         assert value == pytest.approx(45.0)
     # the journal is in the claim's folder, where --state-dir put it
     assert list((tmp_path / solver["metadata"]["name"]).glob("journal/journal.sqlite3*")), running.logs()
+
+
+# -- podman kube play of the rendered door ----------------------------------------------------------------------
+#: The Loom image (deploy/build-image.sh builds localhost/loom:dev); LOOM_IMAGE names another.
+IMAGE = os.environ.get("LOOM_IMAGE", "localhost/loom:dev")
+CONTAINERS_CONF = ROOT / "deploy" / "container" / "containers.conf"
+LOOM = str(Path(sys.executable).parent / "loom")
+
+
+def test_kube_play_runs_the_b_pillar_scenario(helm: str, tmp_path: Path) -> None:
+    """The door's manifests under `podman kube play` (tools/kube-play.py: the StatefulSet as a Deployment and its
+    claim, no Services, so the solver reaches each model by its pod's name), then `loom run scenarios/b_pillar.yaml`
+    from the host against the solver's published port."""
+    podman = shutil.which("podman")
+    if podman is None:
+        pytest.skip("podman is not installed (../shared/notes/containers.md)")
+    conf = CONTAINERS_CONF
+    if not conf.exists():  # the settings podman needs on this kind of machine (../shared/notes/containers.md)
+        conf = tmp_path / "containers.conf"
+        conf.write_text('[containers]\ndefault_ulimits = []\n[engine]\nruntime = "runc"\n')
+    env = {**os.environ, "CONTAINERS_CONF": str(conf)}
+    if subprocess.run([podman, "image", "exists", IMAGE], env=env, timeout=60).returncode != 0:
+        pytest.skip(f"no image {IMAGE} (deploy/build-image.sh builds it)")
+    repository, _, tag = IMAGE.rpartition(":")
+    release = f"kp{os.getpid() % 100000}"
+    port = _free_port()
+    addresses = [f"--set=addresses.{name}={release}-loom-{name}-pod-0:50061" for name in _hosted(DOOR)]
+    rendered = _render_text(helm, DOOR, "--set", "insecure=true", "--set", f"image.repository={repository}",
+                            "--set", f"image.tag={tag}", "--set", "image.pullPolicy=Never", *addresses, release=release)
+    assert rendered.returncode == 0, rendered.stderr
+    play = tmp_path / "door-play.yaml"
+    kube_play = _module("kube_play", TOOLS / "kube-play.py")
+    with play.open("w") as out:
+        yaml.safe_dump_all(kube_play.convert([d for d in yaml.safe_load_all(rendered.stdout) if d],
+                                             publish={"grpc": port}), out, sort_keys=False)
+    network = f"{release}-net"
+    subprocess.run([podman, "network", "create", network], env=env, capture_output=True, timeout=60, check=True)
+    try:
+        done = subprocess.run([podman, "kube", "play", "--network", network, str(play)], env=env,
+                              capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stdout + done.stderr
+        cli_env = {**env, "LOOM_SOLVER": f"127.0.0.1:{port}"}
+        deadline = time.monotonic() + 300
+        while True:  # the solver serves once every model answered and the initial solve is committed
+            status = subprocess.run([LOOM, "get", "form.b_pillar_scale"], env=cli_env,
+                                    capture_output=True, text=True, timeout=60, cwd=tmp_path)
+            if status.returncode == 0 or time.monotonic() > deadline:
+                break
+            time.sleep(2)
+        logs = subprocess.run([podman, "logs", f"{release}-loom-solver-pod-0-solver"], env=env,
+                              capture_output=True, text=True, timeout=60)
+        assert status.returncode == 0, status.stderr + logs.stdout + logs.stderr
+        run = subprocess.run([LOOM, "run", str(ROOT / "scenarios" / "b_pillar.yaml")],
+                             env=cli_env, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+        assert run.returncode == 0 and "2 passed, 0 failed" in run.stdout, run.stdout + run.stderr
+    finally:
+        subprocess.run([podman, "kube", "down", str(play)], env=env, capture_output=True, timeout=300)
+        subprocess.run([podman, "volume", "rm", "-f", f"journal-{release}-loom-solver-0"], env=env,
+                       capture_output=True, timeout=60)
+        subprocess.run([podman, "network", "rm", "-f", network], env=env, capture_output=True, timeout=60)

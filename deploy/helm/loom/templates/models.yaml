@@ -73,6 +73,9 @@ spec:
             {{- end }}
           env:
             {{- include "loom.env" $ | nindent 12 }}
+            # the image's HEALTHCHECK asks this port (podman; Kubernetes uses the probes below)
+            - name: LOOM_HEALTH_PORT
+              value: {{ $.Values.ports.modelHealth | quote }}
             {{- with $s.env }}
             {{- toYaml . | nindent 12 }}
             {{- end }}
