@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Values for the Loom chart's certificates, from a secured project's security folder.
 
-    python deploy/helm/tools/tls-values.py examples/secure/project.yaml -o tls.yaml
-    helm install NAME deploy/helm/loom --set-file project=examples/secure/project.yaml -f tls.yaml
+    python deploy/helm/tools/tls-values.py tests/integration/projects/secure_pump.yaml -o tls.yaml
+    helm install NAME deploy/helm/loom --set-file project=tests/integration/projects/secure_pump.yaml -f tls.yaml
 
 The project file must have a ``security:`` section. The security folder is the project's (``security.dir``,
 else ``security/`` in its state folder) or ``--dir``. What is missing is made as ``loom certs init`` and
