@@ -465,3 +465,17 @@ def test_kube_play_runs_the_b_pillar_scenario(helm: str, tmp_path: Path) -> None
         subprocess.run([podman, "volume", "rm", "-f", f"journal-{release}-loom-solver-0"], env=env,
                        capture_output=True, timeout=60)
         subprocess.run([podman, "network", "rm", "-f", network], env=env, capture_output=True, timeout=60)
+
+
+def test_notes_say_where_the_models_are(helm: str, tmp_path: Path) -> None:
+    """NOTES.txt (which `helm template` leaves out), rendered as a template of a copy of the chart."""
+    chart = tmp_path / "loom"
+    shutil.copytree(CHART, chart)
+    (chart / "templates" / "NOTES.txt").rename(chart / "templates" / "notes.yaml")
+    done = subprocess.run([helm, "template", "door", str(chart), "--set-file", f"project={DOOR}", "--set",
+                           "insecure=true", "--show-only", "templates/notes.yaml"], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "model glass: Deployment door-loom-glass, 2 replica(s), reached at " \
+           "dns:///door-loom-glass.default.svc.cluster.local:50061" in done.stdout
+    assert "LOOM_SOLVER=127.0.0.1:50051 loom log" in done.stdout
