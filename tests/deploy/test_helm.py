@@ -416,8 +416,12 @@ LOOM = str(Path(sys.executable).parent / "loom")
 
 def test_kube_play_runs_the_b_pillar_scenario(helm: str, tmp_path: Path) -> None:
     """The door's manifests under `podman kube play` (tools/kube-play.py: the StatefulSet as a Deployment and its
-    claim, no Services, so the solver reaches each model by its pod's name), then `loom run scenarios/b_pillar.yaml`
-    from the host against the solver's published port."""
+    claim), then `loom run scenarios/b_pillar.yaml` from the host against the solver's published port.
+
+    podman emulates no Service: the solver reaches each model by its pod's name, and glass — two replicas — by
+    a name both glass pods answer to (a network alias: the headless Service's stand-in) at `dns:///`, when the
+    image's Loom takes such addresses; each replica then holds a connection from the solver (round_robin).
+    """
     podman = shutil.which("podman")
     if podman is None:
         pytest.skip("podman is not installed (../shared/notes/containers.md)")
@@ -426,26 +430,47 @@ def test_kube_play_runs_the_b_pillar_scenario(helm: str, tmp_path: Path) -> None
         conf = tmp_path / "containers.conf"
         conf.write_text('[containers]\ndefault_ulimits = []\n[engine]\nruntime = "runc"\n')
     env = {**os.environ, "CONTAINERS_CONF": str(conf)}
-    if subprocess.run([podman, "image", "exists", IMAGE], env=env, timeout=60).returncode != 0:
+
+    def pod_man(*args: str, check: bool = True, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+        done = subprocess.run([podman, *args], env=env, capture_output=True, text=True, timeout=timeout)
+        assert done.returncode == 0 or not check, f"podman {' '.join(args)}: {done.stdout}{done.stderr}"
+        return done
+
+    if pod_man("image", "exists", IMAGE, check=False).returncode != 0:
         pytest.skip(f"no image {IMAGE} (deploy/build-image.sh builds it)")
+    python = "/opt/loom/bin/python"
+    dns = pod_man("run", "--rm", IMAGE, python, "-c", "import loom.project as p; print(hasattr(p, 'DNS_SCHEME'))",
+                  check=False).stdout.strip().endswith("True")
     repository, _, tag = IMAGE.rpartition(":")
     release = f"kp{os.getpid() % 100000}"
     port = _free_port()
-    addresses = [f"--set=addresses.{name}={release}-loom-{name}-pod-0:50061" for name in _hosted(DOOR)]
+    glass = f"{release}-glass"  # the alias of both glass pods
+    addresses = [f"--set=addresses.{name}={release}-loom-{name}-pod-0:50061" for name in _hosted(DOOR)
+                 if not (dns and name == "glass")]
+    if dns:
+        addresses.append(f"--set=addresses.glass=dns:///{glass}:50061")
     rendered = _render_text(helm, DOOR, "--set", "insecure=true", "--set", f"image.repository={repository}",
-                            "--set", f"image.tag={tag}", "--set", "image.pullPolicy=Never", *addresses, release=release)
+                            "--set", f"image.tag={tag}", "--set", "image.pullPolicy=Never", "--set",
+                            f"image.python={python}", *addresses, release=release)
     assert rendered.returncode == 0, rendered.stderr
-    play = tmp_path / "door-play.yaml"
     kube_play = _module("kube_play", TOOLS / "kube-play.py")
-    with play.open("w") as out:
-        yaml.safe_dump_all(kube_play.convert([d for d in yaml.safe_load_all(rendered.stdout) if d],
-                                             publish={"grpc": port}), out, sort_keys=False)
+    docs = kube_play.convert([d for d in yaml.safe_load_all(rendered.stdout) if d], publish={"grpc": port})
+    is_model = [d["kind"] == "Deployment" and d["metadata"]["labels"]["app.kubernetes.io/component"] == "model"
+                for d in docs]
+    models, solver = tmp_path / "models.yaml", tmp_path / "solver.yaml"  # the solver's file: with what it mounts
+    models.write_text(yaml.safe_dump_all([d for d, m in zip(docs, is_model) if m], sort_keys=False))
+    solver.write_text(yaml.safe_dump_all([d for d, m in zip(docs, is_model) if not m], sort_keys=False))
     network = f"{release}-net"
-    subprocess.run([podman, "network", "create", network], env=env, capture_output=True, timeout=60, check=True)
+    pod_man("network", "create", network)
     try:
-        done = subprocess.run([podman, "kube", "play", "--network", network, str(play)], env=env,
-                              capture_output=True, text=True, timeout=600)
-        assert done.returncode == 0, done.stdout + done.stderr
+        pod_man("kube", "play", "--network", network, str(models), timeout=600)
+        if dns:  # both glass pods answer to one name, as a headless Service's do
+            for i in (0, 1):
+                infra = pod_man("pod", "inspect", f"{release}-loom-glass-pod-{i}", "--format",
+                                "{{.InfraContainerID}}").stdout.strip()
+                pod_man("network", "disconnect", network, infra)
+                pod_man("network", "connect", "--alias", glass, network, infra)
+        pod_man("kube", "play", "--network", network, str(solver), timeout=600)
         cli_env = {**env, "LOOM_SOLVER": f"127.0.0.1:{port}"}
         deadline = time.monotonic() + 300
         while True:  # the solver serves once every model answered and the initial solve is committed
@@ -454,17 +479,23 @@ def test_kube_play_runs_the_b_pillar_scenario(helm: str, tmp_path: Path) -> None
             if status.returncode == 0 or time.monotonic() > deadline:
                 break
             time.sleep(2)
-        logs = subprocess.run([podman, "logs", f"{release}-loom-solver-pod-0-solver"], env=env,
-                              capture_output=True, text=True, timeout=60)
+        logs = pod_man("logs", f"{release}-loom-solver-pod-0-solver", check=False)
         assert status.returncode == 0, status.stderr + logs.stdout + logs.stderr
         run = subprocess.run([LOOM, "run", str(ROOT / "scenarios" / "b_pillar.yaml")],
                              env=cli_env, capture_output=True, text=True, timeout=600, cwd=tmp_path)
         assert run.returncode == 0 and "2 passed, 0 failed" in run.stdout, run.stdout + run.stderr
+        if dns:  # round_robin: a connection to every replica, not only to the first address (pick_first)
+            count = ("import sys; print(sum(1 for f in open('/proc/net/tcp6').read().splitlines()[1:] + "
+                     "open('/proc/net/tcp').read().splitlines()[1:] if f.split()[1].endswith(':C38D') and "
+                     "f.split()[3] == '01'))")
+            for i in (0, 1):
+                seen = pod_man("exec", f"{release}-loom-glass-pod-{i}-model", python, "-c", count).stdout
+                assert int(seen.strip().splitlines()[-1]) >= 1, f"glass replica {i} has no connection from the solver"
     finally:
-        subprocess.run([podman, "kube", "down", str(play)], env=env, capture_output=True, timeout=300)
-        subprocess.run([podman, "volume", "rm", "-f", f"journal-{release}-loom-solver-0"], env=env,
-                       capture_output=True, timeout=60)
-        subprocess.run([podman, "network", "rm", "-f", network], env=env, capture_output=True, timeout=60)
+        for file in (solver, models):
+            pod_man("kube", "down", str(file), check=False, timeout=300)
+        pod_man("volume", "rm", "-f", f"journal-{release}-loom-solver-0", check=False)
+        pod_man("network", "rm", "-f", network, check=False)
 
 
 def test_notes_say_where_the_models_are(helm: str, tmp_path: Path) -> None:
