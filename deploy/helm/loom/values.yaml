@@ -94,7 +94,7 @@ solver:
 # -- Certificates and tokens of a secured project (one with `security:`). Each identity is a Secret named
 # FULLNAME-tls-IDENTITY with `tls.crt`, `tls.key` and `ca.crt`: `solver` (or the project's `security.solver`),
 # and every hosted model by name. Fill them from a security folder with
-# `python deploy/helm/tools/tls-values.py PROJECT -o tls.yaml` (it runs `loom certs init/issue` for what is missing) and
+# `python deploy/helm/tools/tls-values.py PROJECT -o tls.yaml` (it makes what is missing, as `loom certs init` and `issue` do) and
 # `-f tls.yaml`; or create the Secrets yourself (`kubectl create secret generic ... --from-file=...`, see
 # deploy/helm/README.md) and set `create: false`.
 tls:
