@@ -90,6 +90,15 @@ MODEL_CHANNEL_OPTIONS = [
     # request once: up to the message limit, so that a model's blob inputs are retried like the rest.
     ("grpc.per_rpc_retry_buffer_size", MAX_MESSAGE_BYTES),
 ]
+#: A model at ``dns:///host:port`` (replicas behind one name: a compose service, a headless Service): the
+#: same retries, and gRPC's round_robin over every address the name resolves to, so that calls are spread
+#: over the replicas and a retry goes to another one; the name is resolved again at most once a second.
+MODEL_DNS_SERVICE_CONFIG = {**MODEL_SERVICE_CONFIG, "loadBalancingConfig": [{"round_robin": {}}]}
+MODEL_DNS_CHANNEL_OPTIONS = [
+    *(option for option in MODEL_CHANNEL_OPTIONS if option[0] != "grpc.service_config"),
+    ("grpc.service_config", json.dumps(MODEL_DNS_SERVICE_CONFIG)),
+    ("grpc.dns_min_time_between_resolutions_ms", 1000),
+]
 
 
 def channel(address: str, credentials: Credentials | None = None, *, server_name: str = "",
@@ -156,7 +165,7 @@ class GrpcModelClient(ModelClient):
 
     def _connect(self) -> grpc.Channel:
         return channel(self.address, self.credentials, server_name=self.name if self.credentials else "",
-                       options=MODEL_CHANNEL_OPTIONS)
+                       options=MODEL_DNS_CHANNEL_OPTIONS if self.address.startswith("dns:") else MODEL_CHANNEL_OPTIONS)
 
     def describe(self, *, timeout: float | None = 10.0) -> Interface:
         if self._interface is None:

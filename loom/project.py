@@ -69,6 +69,8 @@ DEFAULT_STATE_DIR = ".loom/state"
 
 _TOP_KEYS = ("name", "models", "connections", "solver", "security")
 _MODEL_KEYS = ("run", "address", "options", "replicas")
+#: An address with this prefix is resolved by gRPC and balanced over every address the name has (round_robin).
+DNS_SCHEME = "dns:///"
 #: Most processes `loom up` starts for one model.
 MAX_REPLICAS = 32
 _SOLVER_KEYS = ("tolerance", "max_iterations", "aitken", "max_relaxation", "model_timeout", "state")
@@ -250,10 +252,12 @@ class _Loader(YamlReader):
 
     def address(self, node: yaml.nodes.Node, where: str) -> str:
         address = self.text(node, where)
-        host, colon, port = address.rpartition(":")
+        # dns:///host:port: every address the name resolves to (replicas behind one name), spread by round_robin
+        host, colon, port = address.removeprefix(DNS_SCHEME).rpartition(":")
         valid_host = bool(re.fullmatch(r"\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9]([A-Za-z0-9._-]*[A-Za-z0-9])?", host))
         if not colon or not valid_host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise self.error(node, f"{where}: {address!r} is not of the form host:port (port 1 to 65535)")
+            raise self.error(node, f"{where}: {address!r} is not of the form host:port or dns:///host:port "
+                                   "(port 1 to 65535)")
         return address
 
     # -- connections ------------------------------------------------------------------------------------------------
