@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# The compose stack's identities, made on the host with `loom certs`: the project CA (if there is none) and a
+# certificate for the solver, every model and the evolution service, named as their compose services, in
+# deploy/secrets/ (the security.dir of deploy/door.yaml). The files are handed to the image's user (uid 10001),
+# which reads them as secrets; keys stay 0600. Run it again after `loom token create ... --project
+# deploy/door.yaml`, so that the solver can read tokens.json.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+LOOM=${LOOM:-.venv/bin/loom}
+PROJECT=deploy/door.yaml
+SECRETS=deploy/secrets
+[ -f "$SECRETS/ca.crt" ] || "$LOOM" certs init --project "$PROJECT"
+for name in solver form glass cost ergonomics evolution; do
+  [ -f "$SECRETS/certs/$name.crt" ] || "$LOOM" certs issue "$name" --project "$PROJECT"
+done
+[ -f "$SECRETS/tokens.json" ] || { (umask 077; echo '{"version": 1, "tokens": []}' > "$SECRETS/tokens.json"); }
+# only what the containers mount: the CA's key stays the host user's
+chown "${LOOM_UID:-10001}:${LOOM_UID:-10001}" "$SECRETS"/ca.crt "$SECRETS"/tokens.json "$SECRETS"/certs/*
