@@ -7,8 +7,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 LOOM=${LOOM:-.venv/bin/loom}
-PROJECT=deploy/door.yaml
-SECRETS=deploy/secrets
+DIR=${LOOM_DEPLOY_DIR:-deploy}   # the folder of door.yaml (and compose.yaml): tests make a copy elsewhere
+PROJECT=$DIR/door.yaml
+SECRETS=$DIR/secrets
 [ -f "$SECRETS/ca.crt" ] || "$LOOM" certs init --project "$PROJECT"
 for name in solver form glass cost ergonomics evolution; do
   [ -f "$SECRETS/certs/$name.crt" ] || "$LOOM" certs issue "$name" --project "$PROJECT"
