@@ -7,10 +7,11 @@ TOOLS := $(CURDIR)/.tools/bin
 BUF_VERSION := v1.75.0
 GRPCURL_VERSION := v1.9.3
 HEALTH_PROBE_VERSION := v0.4.63
+PODMAN_COMPOSE_VERSION := 1.6.0
 NODE_HOST := tests/integration/hosts/node
 export PATH := $(CURDIR)/$(BIN):$(TOOLS):$(PATH)
 
-.PHONY: setup proto tools mbpoll netns-tools node-hosts lint contract-release test test-unit test-integration demo bench dist clean
+.PHONY: setup proto tools mbpoll netns-tools node-hosts lint contract-release test test-unit test-integration test-deploy deploy-tools demo bench dist clean
 
 setup: $(VENV)/.installed proto
 
@@ -79,6 +80,19 @@ test-unit: setup
 
 test-integration: setup tools node-hosts
 	$(BIN)/python -m pytest tests/integration
+
+# The containers of deploy/: podman, runc and mmdebstrap from Debian's packages (as root), podman-compose from PyPI
+# into .venv; then the image is built here (deploy/build-image.sh: a local Debian base and a wheelhouse, both
+# kept in .tools/deploy/) and tests/deploy/ runs the door project as a compose stack against it.
+deploy-tools:
+	@{ command -v podman && command -v runc && command -v mmdebstrap; } >/dev/null || { apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq podman runc mmdebstrap; }
+	@$(BIN)/python -m pip show podman-compose 2>/dev/null | grep -qx 'Version: $(PODMAN_COMPOSE_VERSION)' || \
+	  $(BIN)/python -m pip install --quiet --disable-pip-version-check podman-compose==$(PODMAN_COMPOSE_VERSION)
+
+test-deploy: setup deploy-tools $(TOOLS)/grpc-health-probe
+	deploy/build-image.sh
+	LOOM_TEST_DEPLOY=1 $(BIN)/python -m pytest tests/deploy
 
 demo: setup
 	$(BIN)/python scripts/demo.py

@@ -71,6 +71,11 @@ for line in lines:
             print(req)
 PYTHON
 say "building $IMAGE on $BASE (no network)"
+previous=$(podman image inspect --format '{{.Id}}' "$IMAGE" 2>/dev/null || true)
 podman build --quiet --format docker --network=none --pull=never --build-arg BASE="$BASE" -f deploy/container/Containerfile \
   -t "$IMAGE" "$CONTEXT" >&2
+# the image this one replaces, unless a container still uses it (its layers stay cached for the next build)
+now=$(podman image inspect --format '{{.Id}}' "$IMAGE")
+[ -z "$previous" ] || [ "$previous" = "$now" ] || podman rmi "$previous" >/dev/null 2>&1 || true
+say "$IMAGE: $(podman image inspect --format '{{.Size}}' "$IMAGE" | awk '{printf "%.2f GB", $1 / 1e9}')"
 echo "$IMAGE"
