@@ -91,8 +91,7 @@ deploy-tools:
 	  $(BIN)/python -m pip install --quiet --disable-pip-version-check podman-compose==$(PODMAN_COMPOSE_VERSION)
 
 test-deploy: setup deploy-tools $(TOOLS)/grpc-health-probe
-	deploy/build-image.sh
-	LOOM_TEST_DEPLOY=1 $(BIN)/python -m pytest tests/deploy
+	image=$$(deploy/build-image.sh) && LOOM_TEST_DEPLOY=1 LOOM_IMAGE=$$image $(BIN)/python -m pytest tests/deploy
 
 demo: setup
 	$(BIN)/python scripts/demo.py
