@@ -256,8 +256,8 @@ class _Loader(YamlReader):
         host, colon, port = address.removeprefix(DNS_SCHEME).rpartition(":")
         valid_host = bool(re.fullmatch(r"\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9]([A-Za-z0-9._-]*[A-Za-z0-9])?", host))
         if not colon or not valid_host or not port.isdigit() or not 0 < int(port) < 65536:
-            raise self.error(node, f"{where}: {address!r} is not of the form host:port or dns:///host:port "
-                                   "(port 1 to 65535)")
+            form = "dns:///host:port" if address.startswith(DNS_SCHEME) else "host:port"
+            raise self.error(node, f"{where}: {address!r} is not of the form {form} (port 1 to 65535)")
         return address
 
     # -- connections ------------------------------------------------------------------------------------------------

@@ -35,10 +35,13 @@ def test_project_accepts_host_port_and_dns(address, tmp_path):
     assert load_project(tmp_path / "p.yaml").models["glass"].address == address
 
 
-@pytest.mark.parametrize("address", ["dns:///glass", "dns://glass:50071", "dns:///:50071", "dns:///glass:0"])
-def test_project_refuses_other_addresses(address, tmp_path):
+@pytest.mark.parametrize(("address", "form"), [("dns:///glass", "dns:///host:port"),
+                                              ("dns:///:50071", "dns:///host:port"),
+                                              ("dns:///glass:0", "dns:///host:port"),
+                                              ("dns://glass:50071", "host:port")])
+def test_project_refuses_other_addresses(address, form, tmp_path):
     (tmp_path / "p.yaml").write_text(PROJECT.format(address=address))
-    with pytest.raises(LoomError, match="host:port or dns:///host:port"):
+    with pytest.raises(LoomError, match=f"is not of the form {form} \\(port 1 to 65535\\)"):
         load_project(tmp_path / "p.yaml")
 
 
