@@ -45,7 +45,7 @@ import sqlite3
 import threading
 import time
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
 from types import TracebackType
@@ -137,6 +137,12 @@ CREATE TABLE timings (
     PRIMARY KEY (revision, position)
 );
 CREATE INDEX timings_by_model ON timings (model, revision);
+CREATE TABLE timing_starts (
+    revision      INTEGER NOT NULL REFERENCES revisions (revision),
+    position      INTEGER NOT NULL,
+    start_seconds REAL    NOT NULL,
+    PRIMARY KEY (revision, position)
+);
 CREATE TABLE model_versions (
     revision    INTEGER NOT NULL REFERENCES revisions (revision),
     model       TEXT    NOT NULL,
@@ -158,7 +164,10 @@ BEGIN SELECT RAISE(ABORT, 'journal: blob_bytes are deleted only by pruning, whic
 #: Tables that refuse every update and delete.  ``blob_bytes`` refuses updates, and
 #: deletes of rows the latest prune did not list in ``pruned_blobs``.
 _APPEND_ONLY = ("revisions", "paths", "value_changes", "change_sets", "timings", "model_versions", "blobs",
-                "prunes", "pruned_blobs")
+                "prunes", "pruned_blobs", "timing_starts")
+#: Added to schema 2 after its release, without a new version: a file without it gains it when opened, and its
+#: older revisions simply have no start offsets (``TimingEntry.start`` None).  An older Loom ignores it.
+_ADDED_TABLES = {"timing_starts": next(s for s in _SCHEMA if s.startswith("CREATE TABLE timing_starts"))}
 
 # The latest row of every path at or before :n, one index seek per path.
 _STATE_SQL = """
@@ -257,6 +266,9 @@ class TimingEntry:
     model: str
     seconds: float
     evaluations: int = 1
+    #: Seconds from the start of the propagation to the model's first evaluation; None where the journal did not
+    #: record it (revisions written before start offsets were).
+    start: float | None = None
 
 
 @dataclass(frozen=True)
@@ -691,6 +703,8 @@ class Journal:
                     conn.execute("ROLLBACK")
                     raise JournalError(f"{_WHO}: {self.path} has schema version {version}; "
                                        f"this Loom reads version {SCHEMA_VERSION}")
+                else:
+                    _add_missing_tables(conn)
                 conn.execute("COMMIT")
             except sqlite3.DatabaseError as exc:
                 if conn.in_transaction:
@@ -779,6 +793,7 @@ class Journal:
         author: str = "",
         message: str = "",
         timings: Iterable[TimingEntry | tuple[Any, ...]] | Mapping[str, float | tuple[float, int]] = (),
+        starts: Mapping[str, float] | None = None,
         models: Mapping[str, ModelStamp | tuple[str, str]] | None = None,
         model_versions: Mapping[str, str] | None = None,
         base_revision: int | None = None,
@@ -801,11 +816,15 @@ class Journal:
 
         Entries may be given as plain tuples in field order (``(path, old, new, unit)``,
         ``(path, value, unit)``), and ``timings`` as a mapping ``{model: seconds}`` or
-        ``{model: (seconds, evaluations)}``.
+        ``{model: (seconds, evaluations)}``; ``starts`` ({model: seconds from the propagation's start to
+        the model's first evaluation}) fills in the timings' :attr:`TimingEntry.start`.
         """
         changes = [c if isinstance(c, ValueChangeEntry) else ValueChangeEntry(*c) for c in changes]
         change_set = [c if isinstance(c, ChangeEntry) else ChangeEntry(*c) for c in change_set]
         timings = _as_timings(timings)
+        if starts:
+            timings = [t if t.model not in starts else replace(t, start=float(starts[t.model]))
+                       for t in timings]
         problems: list[str] = []
         blobs: dict[str, Blob] = {}
         refs: dict[str, str] = {}
@@ -896,6 +915,9 @@ class Journal:
                     "INSERT INTO timings (revision, position, model, seconds, evaluations) VALUES (?, ?, ?, ?, ?)",
                     [(revision, i, t.model, float(t.seconds), int(t.evaluations)) for i, t in enumerate(timings)])
                 conn.executemany(
+                    "INSERT INTO timing_starts (revision, position, start_seconds) VALUES (?, ?, ?)",
+                    [(revision, i, float(t.start)) for i, t in enumerate(timings) if t.start is not None])
+                conn.executemany(
                     "INSERT INTO model_versions (revision, model, version, fingerprint) VALUES (?, ?, ?, ?)",
                     [(revision, m, v, fp) for m, (v, fp) in changed.items()])
                 conn.execute("COMMIT")
@@ -923,7 +945,7 @@ class Journal:
         return RevisionRecord(
             revision=revision, committed_at=committed_at, author=author, message=message,
             change_set=tuple(out_set), changes=tuple(out_changes),
-            timings=tuple(TimingEntry(t.model, float(t.seconds), int(t.evaluations)) for t in timings),
+            timings=tuple(TimingEntry(t.model, float(t.seconds), int(t.evaluations), t.start) for t in timings),
             change_count=len(rows), model_versions={m: s.version for m, s in stamped.items()}, models=stamped,
         )
 
@@ -1099,6 +1121,18 @@ class Journal:
                             value_bytes=value_bytes, blobs=blobs, prunes=prunes)
 
 
+def _add_missing_tables(conn: sqlite3.Connection) -> None:
+    """Create the tables of :data:`_ADDED_TABLES` that a schema-2 file lacks (inside the caller's transaction)."""
+    have = {name for (name,) in conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    for table, statement in _ADDED_TABLES.items():
+        if table not in have:
+            conn.execute(statement)
+            for op in ("UPDATE", "DELETE"):
+                conn.execute(
+                    f"CREATE TRIGGER {table}_no_{op.lower()} BEFORE {op} ON {table} "
+                    f"BEGIN SELECT RAISE(ABORT, 'journal: {table} are append-only'); END")
+
+
 def _create_schema(conn: sqlite3.Connection) -> None:
     """Schema 2's tables, indexes and triggers (inside the caller's transaction)."""
     for statement in _SCHEMA:
@@ -1215,10 +1249,11 @@ def _records(conn: sqlite3.Connection, low: int, high: int, *, include_changes: 
         decoded, kind = _value(value, sha=sha, codec=codec, data=data, blob_data=blob_data, path=path, revision=rev)
         change_sets.setdefault(rev, []).append(ChangeEntry(path, decoded, unit, kind, typed))
     timings: dict[int, list[TimingEntry]] = {}
-    for rev, model, seconds, evaluations in conn.execute(
-            "SELECT revision, model, seconds, evaluations FROM timings "
-            "WHERE revision BETWEEN :low AND :high ORDER BY revision, position", span):
-        timings.setdefault(rev, []).append(TimingEntry(model, seconds, evaluations))
+    for rev, model, seconds, evaluations, start in conn.execute(
+            "SELECT t.revision, t.model, t.seconds, t.evaluations, s.start_seconds FROM timings AS t "
+            "LEFT JOIN timing_starts AS s ON s.revision = t.revision AND s.position = t.position "
+            "WHERE t.revision BETWEEN :low AND :high ORDER BY t.revision, t.position", span):
+        timings.setdefault(rev, []).append(TimingEntry(model, seconds, evaluations, start))
     stamps: dict[int, dict[str, ModelStamp]] = {}
     for rev, model, version, fingerprint in conn.execute(
             "SELECT e.revision, e.model, s.version, s.fingerprint "

@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from . import _telemetry
 from ._exceptions import (ConflictError, ConvergenceError, DrivenValueError, IncompatibleModel, JournalError,
                           LoomError, ModelError, NotFoundError, ValidationError)
 from .evaluation import ModelClient, check_reply
@@ -476,8 +477,26 @@ class Engine:
                    force: set[str], dry_run: bool, author: str, message: str, emit: Emit,
                    wanted: dict[str, frozenset[str] | None] | None = None, record_models: bool = False,
                    typed: Mapping[str, str] | None = None) -> Outcome:
+        tracer = _telemetry.TRACER
+        if tracer is None:  # tracing off: not one span call on the way
+            return self._propagate_run(state, head, values, seeds, force, dry_run, author, message, emit, wanted,
+                                       record_models, typed, None)
+        with tracer.start_as_current_span("loom.propagate", attributes={
+                "loom.base_revision": head, "loom.dry_run": dry_run, "loom.changes": len(values),
+                "loom.inputs": sorted(values)[:32], "loom.message": message}) as span:
+            outcome = self._propagate_run(state, head, values, seeds, force, dry_run, author, message, emit, wanted,
+                                          record_models, typed, span)
+            span.set_attribute("loom.revision", outcome.revision)
+            span.set_attribute("loom.evaluated", outcome.evaluated)
+            span.set_attribute("loom.changed_values", len(outcome.changes))
+            return outcome
+
+    def _propagate_run(self, state: Mapping[str, Any], head: int, values: dict[str, Any], seeds: list[str],
+                       force: set[str], dry_run: bool, author: str, message: str, emit: Emit,
+                       wanted: dict[str, frozenset[str] | None] | None, record_models: bool,
+                       typed: Mapping[str, str] | None, span: Any) -> Outcome:
         started = time.perf_counter()
-        run = _Run(self, state, emit, wanted)
+        run = _Run(self, state, emit, wanted, started=started, span=span)
         for path, value in values.items():
             run.set(path, value)
         run.dirty.update(force)
@@ -494,6 +513,8 @@ class Engine:
                     for u in units:
                         run.unit(u)
         except LoomError as exc:
+            if span is not None:
+                span.set_attribute("loom.failure", exc.reason if hasattr(exc, "reason") else type(exc).__name__)
             emit(_failed(exc))
             raise
         except Exception as exc:  # a bug in the engine or a client: never half-apply, say what broke
@@ -513,7 +534,8 @@ class Engine:
                     changes=[ValueChangeEntry(p, old, new, self._unit(p), self._type(p)) for p, old, new in changes],
                     change_set=[ChangeEntry(p, v, self._unit(p), self._type(p), (typed or {}).get(p, ""))
                                 for p, v in values.items()],
-                    author=author, message=message, timings=dict(run.timings), base_revision=head,
+                    author=author, message=message, timings=dict(run.timings), starts=dict(run.starts),
+                    base_revision=head,
                     models={m: ModelStamp(self.project.interfaces[m].version, self.project.interfaces[m].fingerprint)
                             for m in (self.project.interfaces if record_models else run.timings)})
             except LoomError as exc:
@@ -646,8 +668,21 @@ class _Run:
     """One propagation's working state: an overlay over the engine's state."""
 
     def __init__(self, engine: Engine, state: dict[str, Any], emit: Emit,
-                 wanted: dict[str, frozenset[str] | None] | None = None) -> None:
+                 wanted: dict[str, frozenset[str] | None] | None = None, *, started: float = 0.0,
+                 span: Any = None) -> None:
         self.engine = engine
+        #: When the propagation started (perf_counter), and model -> seconds from then to its first evaluation.
+        self.started = started or time.perf_counter()
+        self.starts: dict[str, float] = {}
+        #: The propagation's span when tracing is on (None: off), and its context, the parent of every
+        #: evaluation's span on whichever thread of the pool it runs.
+        self.span = span
+        self.context = None
+        if span is not None:
+            from opentelemetry import trace
+
+            self.context = trace.set_span_in_context(span)
+        self.loop_of: dict[str, str] = {}
         #: {model: outputs to compute (None: all)}, or None for everything; see Engine.needed.
         self.wanted = wanted
         self.overlay: dict[str, Any] = {}
@@ -685,6 +720,8 @@ class _Run:
             if models[0] in self.dirty and (self.wanted is None or models[0] in self.wanted):
                 self.evaluate(models[0], 0)
             return
+        if self.span is not None:
+            self.loop_of.update({m: " -> ".join(models) for m in models})
         if self.wanted is None or any(m in self.wanted for m in models):
             self.loop(models)
 
@@ -697,13 +734,13 @@ class _Run:
         self.emit(ModelStarted(model, iteration))
         t0 = time.perf_counter()
         asked = self.wanted.get(model) if self.wanted is not None else None
-        try:
-            reply = engine.clients[model].evaluate(inputs, timeout=engine.settings.model_timeout,
-                                                   outputs=sorted(asked) if asked else ())
-        except ModelError:
-            raise
-        except LoomError as exc:  # e.g. the host rejected inputs: still this model's failure
-            raise ModelError(model, exc.message, metadata=exc.metadata) from exc
+        if self.span is None:
+            reply = self._call(model, inputs, asked)
+        else:
+            with _telemetry.TRACER.start_as_current_span(f"loom.evaluate {model}", context=self.context, attributes={
+                    "loom.model": model, "loom.iteration": iteration, "loom.loop": self.loop_of.get(model, ""),
+                    "loom.cache_hit": False}):
+                reply = self._call(model, inputs, asked)
         # Whoever wrote the host, its reply is checked against the interface the project bound.
         outputs = check_reply(interface, reply, who=model, wanted=asked or ())
         seconds = time.perf_counter() - t0
@@ -722,9 +759,20 @@ class _Run:
                 self.set(conn.target, self.engine.driven_value(conn, value))
             spent, count = self.timings.get(model, (0.0, 0))
             self.timings[model] = (spent + seconds, count + 1)
+            self.starts.setdefault(model, t0 - self.started)
             self.evaluated.append(model)
         self.emit(ModelFinished(model, seconds, iteration,
                                 tuple((f"{model}.{n}", outputs[n], interface[n].unit) for n in changed)))
+
+    def _call(self, model: str, inputs: dict[str, Any], asked: frozenset[str] | None) -> Mapping[str, Any]:
+        engine = self.engine
+        try:
+            return engine.clients[model].evaluate(inputs, timeout=engine.settings.model_timeout,
+                                                  outputs=sorted(asked) if asked else ())
+        except ModelError:
+            raise
+        except LoomError as exc:  # e.g. the host rejected inputs: still this model's failure
+            raise ModelError(model, exc.message, metadata=exc.metadata) from exc
 
     def _coupled(self, models: tuple[str, ...]) -> list[str]:
         members = set(models)
