@@ -574,6 +574,10 @@ def _parser() -> argparse.ArgumentParser:
     p = add("log", cmd_log, "the journal, newest first", reads=True)
     p.add_argument("--limit", type=_count, default=0, help="the newest N revisions (default: all)")
     p.add_argument("--changes", action="store_true", help="with every changed value")
+    from ._trace import cmd_trace
+    p = add("trace", cmd_trace, "the waterfall of a revision's propagation: model, start, duration, iterations",
+            reads=True)
+    p.add_argument("revision", type=int, nargs="?", default=None, help="the revision (default: the head)")
     p = add("diff", cmd_diff, "values that differ between two revisions", reads=True)
     p.add_argument("from_revision", type=int)
     p.add_argument("to_revision", type=int, nargs="?", default=None)
@@ -647,6 +651,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     as_json = getattr(args, "json", False)
+    from loom import _telemetry
+
+    _telemetry.configure("loom-cli")  # only if the OTEL_* variables ask for traces: `loom set` is then the root
     try:
         return int(args.func(args) or 0)
     except LoomError as exc:

@@ -25,7 +25,7 @@ from typing import Any
 
 import grpc
 
-from . import codec
+from . import _telemetry, codec
 from ._exceptions import LoomError, ModelTimeout, ModelUnavailable
 from ._status import from_status, to_exception
 from .codec import from_proto, to_proto
@@ -111,6 +111,17 @@ def channel(address: str, credentials: Credentials | None = None, *, server_name
 
 
 # -- models ------------------------------------------------------------------------
+def _traced_call(call: Callable, request, timeout: float | None):  # noqa: ANN001, ANN202
+    from opentelemetry import trace
+
+    span = trace.get_current_span()
+    response = call(request, timeout=timeout, metadata=_telemetry.inject())
+    if span.is_recording():
+        span.set_attribute("loom.request_bytes", request.ByteSize())
+        span.set_attribute("loom.response_bytes", response.ByteSize())
+    return response
+
+
 class GrpcModelClient(ModelClient):
     """A model service at ``address``."""
 
@@ -138,6 +149,8 @@ class GrpcModelClient(ModelClient):
         """
         stub = self._stub
         try:
+            if _telemetry.TRACER is not None:  # the trace context to the host, the sizes on the evaluation's span
+                return _traced_call(getattr(stub, method), request, timeout)
             return getattr(stub, method)(request, timeout=timeout)
         except grpc.RpcError as exc:
             code = exc.code()  # type: ignore[attr-defined]
@@ -292,6 +305,10 @@ class Revision:
     models: dict[str, tuple[str, str]] = field(default_factory=dict)
     #: path -> the change as its author wrote it, for entries given in another unit ("45 ft").
     typed: dict[str, str] = field(default_factory=dict)
+    #: model -> evaluations in the propagation, and model -> seconds from its start to the model's first
+    #: evaluation (absent for revisions recorded without start offsets).
+    evaluations: dict[str, int] = field(default_factory=dict)
+    starts: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -371,6 +388,8 @@ def _revision_from_proto(r: solver_pb2.RevisionInfo) -> Revision:
         changes=[_change_from_proto(c) for c in r.changes],
         timings={t.model: codec.seconds(t.duration) for t in r.timings}, change_count=r.change_count,
         models={m.model: (m.version, m.fingerprint) for m in r.models}, typed=dict(r.typed_changes),
+        evaluations={t.model: t.evaluations for t in r.timings},
+        starts={t.model: codec.seconds(t.start_offset) for t in r.timings if t.HasField("start_offset")},
     )
 
 
@@ -530,8 +549,16 @@ class SolverClient:
             request.base_revision = base_revision
         events: list[Event] = []
         started = time.perf_counter()
+        if _telemetry.TRACER is not None:  # the root of the propagation's trace, its context to the solver
+            with _telemetry.TRACER.start_as_current_span("loom.client.propagate", attributes={
+                    "loom.changes": len(request.changes), "loom.dry_run": dry_run}):
+                return self._propagate(request, events, started, on_event, timeout, _telemetry.inject())
+        return self._propagate(request, events, started, on_event, timeout, ())
+
+    def _propagate(self, request, events: list[Event], started: float, on_event: Callable[[Event], None] | None,
+                   timeout: float | None, metadata: Sequence[tuple[str, str]]) -> PropagationResult:  # noqa: ANN001
         try:
-            for message_ in self._stub.Propagate(request, timeout=timeout or self.timeout):
+            for message_ in self._stub.Propagate(request, timeout=timeout or self.timeout, metadata=metadata or None):
                 event = event_from_proto(message_)
                 events.append(event)
                 if on_event is not None:

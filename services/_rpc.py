@@ -15,6 +15,7 @@ import logging
 from collections.abc import Callable
 from typing import Any, TypeVar
 
+from loom import _telemetry
 from loom._exceptions import LoomError
 from loom._status import abort
 
@@ -27,14 +28,79 @@ def _internal(name: str, exc: Exception) -> LoomError:
     return LoomError(f"{name} failed: {type(exc).__name__}: {exc}")
 
 
+def _server_span(servicer: Any, name: str, request: Any, context: Any) -> Any:
+    """A SERVER span of this call, child of the trace context the caller sent in its metadata (tracing on)."""
+    from opentelemetry.trace import SpanKind
+
+    parent = _telemetry.extract(context.invocation_metadata() or ())
+    attributes = {"rpc.system": "grpc", "rpc.service": type(servicer).__name__, "rpc.method": name,
+                  "loom.request_bytes": request.ByteSize()}
+    model = getattr(servicer, "name", "")
+    if model:
+        attributes["loom.model"] = model
+    return _telemetry.TRACER.start_span(f"{type(servicer).__name__}/{name}", context=parent, kind=SpanKind.SERVER,
+                                        attributes=attributes)
+
+
+def _traced(method: Callable, name: str) -> Callable:
+    """``method`` run inside a server span; the span is current while the method's code runs."""
+    from opentelemetry import context as otel_context
+    from opentelemetry import trace
+
+    if inspect.isgeneratorfunction(method):
+        @functools.wraps(method)
+        def stream(self, request, context):  # noqa: ANN001, ANN202
+            span = _server_span(self, name, request, context)
+            ctx = trace.set_span_in_context(span)
+            gen = method(self, request, context)
+            try:
+                while True:  # each step of the generator in the span's context, whichever thread resumes it
+                    token = otel_context.attach(ctx)
+                    try:
+                        item = next(gen)
+                    except StopIteration:
+                        return
+                    finally:
+                        otel_context.detach(token)
+                    yield item
+            except BaseException as exc:
+                span.record_exception(exc)
+                span.set_status(trace.Status(trace.StatusCode.ERROR, str(exc)))
+                raise
+            finally:
+                span.end()
+        return stream
+
+    @functools.wraps(method)
+    def unary(self, request, context):  # noqa: ANN001, ANN202
+        span = _server_span(self, name, request, context)
+        token = otel_context.attach(trace.set_span_in_context(span))
+        try:
+            response = method(self, request, context)
+            span.set_attribute("loom.response_bytes", response.ByteSize())
+            return response
+        except BaseException as exc:
+            span.record_exception(exc)
+            span.set_status(trace.Status(trace.StatusCode.ERROR, str(exc)))
+            raise
+        finally:
+            otel_context.detach(token)
+            span.end()
+    return unary
+
+
 def rpc(method: F) -> F:
-    """Map the exceptions of one servicer method to gRPC statuses."""
+    """Map the exceptions of one servicer method to gRPC statuses; with tracing on, a span of each call."""
     name = method.__name__
+    plain = method
     if inspect.isgeneratorfunction(method):
         @functools.wraps(method)
         def stream(self, request, context):  # noqa: ANN001, ANN202
             try:
-                yield from method(self, request, context)
+                if _telemetry.TRACER is None:
+                    yield from plain(self, request, context)
+                else:
+                    yield from _traced(plain, name)(self, request, context)
             except LoomError as exc:
                 abort(context, exc)
             except Exception as exc:  # noqa: BLE001 - a bug: still a status, never a bare traceback
@@ -46,7 +112,9 @@ def rpc(method: F) -> F:
     @functools.wraps(method)
     def unary(self, request, context):  # noqa: ANN001, ANN202
         try:
-            return method(self, request, context)
+            if _telemetry.TRACER is None:
+                return plain(self, request, context)
+            return _traced(plain, name)(self, request, context)
         except LoomError as exc:
             abort(context, exc)
         except Exception as exc:  # noqa: BLE001

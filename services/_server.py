@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import ipaddress
+import json
 import logging
 import os
 import signal
@@ -43,6 +44,7 @@ from grpc_health.v1 import _async as health_async
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection, reflection_pb2, reflection_pb2_grpc
 
+from loom import _telemetry
 from loom._exceptions import LoomError
 from loom.access import TokenStore
 from loom.client import CHANNEL_OPTIONS
@@ -78,6 +80,9 @@ def add_common_flags(parser: argparse.ArgumentParser, *, default_port: int = 0,
     parser.add_argument("--port-file", default=env_default("port_file", ""),
                         help="write the bound port to this file once serving (env LOOM_PORT_FILE); the health "
                              "and token ports, if any, to the same name + .health and .token")
+    parser.add_argument("--metrics-port", type=int, default=int(env_default("metrics_port", "-1")),
+                        help="serve Prometheus metrics at /metrics over HTTP on this port of --host (0: any free "
+                             "one, announced in the port file + .metrics; env LOOM_METRICS_PORT; default none)")
     tls = parser.add_argument_group("security")
     tls.add_argument("--tls-cert", default=env_default("tls_cert", ""),
                      help="this service's certificate, PEM (env LOOM_TLS_CERT; `loom certs issue NAME`)")
@@ -428,5 +433,43 @@ def serve_until_signalled(
     log.info("stopped")
 
 
+class JsonFormatter(logging.Formatter):
+    """One JSON object a line: time, level, logger, message, and the trace and span ids when a span is current."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        out = {"time": self.formatTime(record, "%Y-%m-%dT%H:%M:%S") + f".{int(record.msecs):03d}",
+               "level": record.levelname, "logger": record.name, "message": record.getMessage(),
+               "pid": record.process, "thread": record.threadName}
+        trace_id, span_id = _telemetry.current_ids()
+        if trace_id:
+            out["trace_id"], out["span_id"] = trace_id, span_id
+        if record.exc_info:
+            out["exception"] = self.formatException(record.exc_info)
+        return json.dumps(out, ensure_ascii=False)
+
+
 def configure_logging(level: str) -> None:
-    logging.basicConfig(level=level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    """Logs to stderr as text, or as JSON lines with ``LOOM_LOG_FORMAT=json``."""
+    fmt = os.environ.get("LOOM_LOG_FORMAT", "text").strip().lower()
+    if fmt == "json":
+        handler = logging.StreamHandler()
+        handler.setFormatter(JsonFormatter())
+        logging.basicConfig(level=level.upper(), handlers=[handler])
+    else:
+        logging.basicConfig(level=level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
+
+def observe(args: argparse.Namespace, service: str) -> int:
+    """Tracing if the ``OTEL_*`` variables ask for it (service name ``service``) and metrics if
+    ``--metrics-port`` says; the metrics port bound (0 when none), also written to the port file + .metrics."""
+    if _telemetry.configure(service):
+        log.info("tracing on: %s exports OTLP spans", service)
+    if args.metrics_port < 0:
+        return 0
+    from . import _metrics
+
+    port = _metrics.start(args.metrics_port, args.host)
+    if args.port_file:
+        _announce(args.port_file + ".metrics", port)
+    log.info("metrics on http://%s:%d/metrics", args.host, port)
+    return port

@@ -26,6 +26,7 @@ from loom.access import SOLVER
 from loom._exceptions import DeclarationError, LoomError, ModelError
 from loom.v1 import model_pb2, model_pb2_grpc
 
+from . import _metrics
 from ._rpc import rpc
 from ._server import (
     Served,
@@ -34,6 +35,7 @@ from ._server import (
     configure_logging,
     create_server,
     env_default,
+    observe,
     security_from_args,
     serve_until_signalled,
 )
@@ -89,6 +91,8 @@ class ModelServicer(model_pb2_grpc.ModelServiceServicer):
             outputs = evaluation.evaluate(self.model, codec.decode_values(request.inputs), who=self.name,
                                           outputs=list(request.outputs))
         except ModelError as exc:
+            if _metrics.ON is not None:
+                _metrics.ON.evaluation_failures.labels(self.name, exc.reason).inc()
             if not isinstance(exc, AnalysisError):  # a bug in the model: keep its traceback in this host's log
                 log.error("%s: %s", self.name, exc.message, exc_info=exc.__cause__ or exc)
             if exc.model != self.name:  # a model raising under another name is still this host's model
@@ -96,6 +100,8 @@ class ModelServicer(model_pb2_grpc.ModelServiceServicer):
                                 metadata={**exc.metadata, "model": self.name})
             raise exc from exc.__cause__
         seconds = time.perf_counter() - started
+        if _metrics.ON is not None:
+            _metrics.ON.evaluations.labels(self.name).observe(seconds)
         return model_pb2.EvaluateModelResponse(
             outputs=codec.encode_values(self.model.interface, outputs), compute_duration=codec.duration(seconds))
 
@@ -128,6 +134,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     configure_logging(args.log_level)
     if not args.model:
         parser.error("--model is required")
+    observe(args, f"loom-model-{args.name or args.model.rpartition(':')[2]}")
     try:
         options = json.loads(args.options)
         security = security_from_args(args, allow=[a.strip() for a in args.allow.split(",") if a.strip()],

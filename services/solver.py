@@ -16,6 +16,7 @@ import argparse
 import asyncio
 import collections
 import contextlib
+import contextvars
 import dataclasses
 import functools
 import logging
@@ -34,7 +35,7 @@ from grpc_health.v1 import health_pb2
 from grpc_health.v1.health import HealthServicer
 from grpc_status import rpc_status
 
-from loom import codec, pki
+from loom import _telemetry, codec, pki
 from loom.access import TOKENS, Identity, Security
 from loom._exceptions import IncompatibleModel, LoomError, ModelTimeout, ModelUnavailable
 from loom._status import DOMAIN, status_of, status_proto
@@ -51,6 +52,7 @@ from loom.v1 import parameter_pb2 as pb
 from loom.v1 import solver_pb2 as spb
 from loom.v1 import solver_pb2_grpc
 
+from . import _metrics
 from ._pages import revision_page
 from ._rpc import rpc
 from ._auth import Authorize, caller
@@ -62,6 +64,7 @@ from ._server import (
     check_exposure,
     configure_logging,
     create_server,
+    observe,
     env_default,
     security_from_args,
     serve_until_signalled,
@@ -259,7 +262,9 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
             if c.typed:
                 info.typed_changes[c.path] = c.typed
         for t in record.timings:
-            info.timings.add(model=t.model, duration=duration(t.seconds), evaluations=t.evaluations)
+            timing = info.timings.add(model=t.model, duration=duration(t.seconds), evaluations=t.evaluations)
+            if t.start is not None:
+                timing.start_offset.CopyFrom(duration(t.start))
         for model, stamp in sorted(record.models.items()):
             info.models.add(model=model, version=stamp.version, fingerprint=stamp.fingerprint)
         if include_changes:
@@ -307,26 +312,54 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
         options = dict(dry_run=request.dry_run, author=_author(request, context), message=request.message,
                        base_revision=request.base_revision if request.HasField("base_revision") else None,
                        outputs=list(request.outputs))
+        metrics = _metrics.ON
         if request.event_view != spb.EVENT_VIEW_PROGRESS:  # only the result: run on this RPC's own thread
             last: list[Committed] = []
-            engine.propagate(changes, emit=lambda e: last.append(e) if isinstance(e, Committed) else None, **options)
+
+            def keep(e: Event) -> None:
+                if metrics is not None:
+                    metrics.observe(e)
+                if isinstance(e, Committed):
+                    last.append(e)
+            try:
+                engine.propagate(changes, emit=keep, **options)
+            except LoomError as exc:
+                if metrics is not None:
+                    metrics.failed(exc)
+                raise
             yield committed_to_proto(engine, last[-1])
             return
+        if metrics is not None:
+            metrics.streams.labels("Propagate").inc()
+        try:
+            yield from self._progress(engine, changes, options, metrics)
+        finally:
+            if metrics is not None:
+                metrics.streams.labels("Propagate").dec()
+
+    def _progress(self, engine: Engine, changes: list[Change], options: dict, metrics: Any) -> Iterator:
         events: queue.Queue = queue.Queue()
         failure: list[Exception] = []
 
         def work() -> None:
+            def put(e: Event) -> None:
+                metrics.observe(e)
+                events.put(e)
             try:
-                engine.propagate(changes, emit=events.put, **options)
+                engine.propagate(changes, emit=events.put if metrics is None else put, **options)
             except Exception as exc:  # noqa: BLE001 - re-raised on the RPC's thread, where @rpc maps it
                 failure.append(exc)
             finally:
                 events.put(_DONE)
 
-        threading.Thread(target=work, name="loom-propagate", daemon=True).start()
+        # The trace context of this call (tracing on) goes with the work to its thread.
+        target = work if _telemetry.TRACER is None else functools.partial(contextvars.copy_context().run, work)
+        threading.Thread(target=target, name="loom-propagate", daemon=True).start()
         while (event := events.get()) is not _DONE:
             yield event_to_proto(engine, event)
         if failure:
+            if metrics is not None:
+                metrics.failed(failure[0])
             raise failure[0]
 
     def _watched(self, revision: int) -> spb.WatchRevisionsResponse:
@@ -337,6 +370,9 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
         """On the event loop, holding no thread (:class:`RevisionFeed`); the headers go as soon as it is subscribed."""
         loop = asyncio.get_running_loop()
         last = request.after_revision if request.HasField("after_revision") else self.engine.head
+        metrics = _metrics.ON
+        if metrics is not None:
+            metrics.streams.labels("WatchRevisions").inc()
         try:
             with self.feed.subscribe() as watcher:
                 await context.send_initial_metadata(())
@@ -364,6 +400,9 @@ class SolverServicer(solver_pb2_grpc.SolverServiceServicer):
                 return
             log.exception("WatchRevisions failed")
             status = status_of(LoomError(f"WatchRevisions failed: {type(exc).__name__}: {exc}"))
+        finally:
+            if metrics is not None:
+                metrics.streams.labels("WatchRevisions").dec()
         await context.abort(status.code, status.details, tuple(status.trailing_metadata))
 
     @rpc
@@ -577,6 +616,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     configure_logging(args.log_level)
     if not args.project:
         parser.error("a project file is required")
+    observe(args, "loom-solver")
     try:
         project = load_project(args.project)
         if args.state_dir:
@@ -591,6 +631,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                               insecure=args.insecure, health_port=args.health_port, token_port=args.token_port,
                               watch_buffer=args.watch_buffer)
         watch_models(engine, served.health)
+        if _metrics.ON is not None:
+            _metrics.ON.watch_journal(engine.journal)
         engine.journal.announce(f"{args.host}:{served.port}")  # for whoever finds the journal held
     except (LoomError, OSError) as exc:
         print(f"loom-solver: {exc}", file=sys.stderr)

@@ -24,6 +24,7 @@ from loom.models.evolution import Workbench
 from loom.project import load_project
 
 from .._server import (
+    observe,
     ServerSecurity,
     add_common_flags,
     add_token_flags,
@@ -71,6 +72,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     configure_logging(args.log_level)
     if not args.solver:
         parser.error("--solver is required")
+    observe(args, "loom-evolution")
     try:
         security, solver_name = _security(args)
         client = SolverClient(args.solver, credentials=security.credentials if security else None,
