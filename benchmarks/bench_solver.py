@@ -571,7 +571,25 @@ def main(argv: list[str] | None = None) -> int:
                         help="run only these benchmarks (repeatable)")
     parser.add_argument("--profile", action="store_true", help="print cProfile tables of the engine's hot paths")
     parser.add_argument("--json", help="also write the figures to this file")
+    parser.add_argument("--tracing", action="store_true",
+                        help="turn OpenTelemetry tracing on in every solver and model host (OTLP over gRPC to a "
+                             "sink process that counts and drops the spans), to compare with tracing off")
     args = parser.parse_args(argv)
+    sink = None
+    if args.tracing:
+        import os
+
+        children = C.Children()
+        port_file = children.port_file("otlp-sink")
+        proc, log = children.spawn([sys.executable, str(Path(__file__).resolve().parent / "_otlp_sink.py"),
+                                    str(port_file)], "otlp-sink")
+        sink = (children, proc, log)
+        deadline = time.monotonic() + 60
+        while not port_file.exists() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        os.environ["OTEL_EXPORTER_OTLP_ENDPOINT"] = f"http://127.0.0.1:{port_file.read_text().strip()}"
+        os.environ["OTEL_EXPORTER_OTLP_INSECURE"] = "true"
+        print(f"tracing on: spans to the OTLP sink at {os.environ['OTEL_EXPORTER_OTLP_ENDPOINT']}", flush=True)
     which = args.only or ["hop", "scale", "loops"]
     started = time.perf_counter()
     print(f"bench_solver {'--quick ' if args.quick else ''}on {platform.node()} "
@@ -590,6 +608,11 @@ def main(argv: list[str] | None = None) -> int:
           f"ratios computed per round against that round's floor)\ntotal {time.perf_counter() - started:.1f} s")
     if args.json:
         Path(args.json).write_text(json.dumps({"rows": ROWS, "loops": loops}, indent=2, default=str))
+    if sink is not None:
+        children, proc, log = sink
+        proc.terminate()
+        proc.wait(timeout=30)
+        print(log.read_text().strip())
     return 0
 
 
