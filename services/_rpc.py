@@ -93,6 +93,13 @@ def rpc(method: F) -> F:
     """Map the exceptions of one servicer method to gRPC statuses; with tracing on, a span of each call."""
     name = method.__name__
     plain = method
+    traced: list[Callable] = []  # the traced wrapper, made at the first traced call
+
+    def tracing() -> Callable:
+        if not traced:
+            traced.append(_traced(plain, name))
+        return traced[0]
+
     if inspect.isgeneratorfunction(method):
         @functools.wraps(method)
         def stream(self, request, context):  # noqa: ANN001, ANN202
@@ -100,7 +107,7 @@ def rpc(method: F) -> F:
                 if _telemetry.TRACER is None:
                     yield from plain(self, request, context)
                 else:
-                    yield from _traced(plain, name)(self, request, context)
+                    yield from tracing()(self, request, context)
             except LoomError as exc:
                 abort(context, exc)
             except Exception as exc:  # noqa: BLE001 - a bug: still a status, never a bare traceback
@@ -114,7 +121,7 @@ def rpc(method: F) -> F:
         try:
             if _telemetry.TRACER is None:
                 return plain(self, request, context)
-            return _traced(plain, name)(self, request, context)
+            return tracing()(self, request, context)
         except LoomError as exc:
             abort(context, exc)
         except Exception as exc:  # noqa: BLE001
