@@ -514,7 +514,7 @@ class Engine:
                         run.unit(u)
         except LoomError as exc:
             if span is not None:
-                span.set_attribute("loom.failure", exc.reason if hasattr(exc, "reason") else type(exc).__name__)
+                span.set_attribute("loom.failure", exc.reason)
             emit(_failed(exc))
             raise
         except Exception as exc:  # a bug in the engine or a client: never half-apply, say what broke

@@ -156,11 +156,14 @@ def test_a_pump_propagation_is_one_trace_across_cli_solver_and_hosts(traced_up, 
     assert lines and all({"time", "level", "logger", "message"} <= set(rec) for rec in lines)
 
 
-def test_a_failed_propagation_is_counted_by_reason(traced_up, collector):
-    env = {"LOOM_METRICS_PORT": "0"}  # metrics without tracing
+def test_a_failed_propagation_is_counted_by_reason_and_its_span_says_so(traced_up, collector):
+    env = otel_env(collector)
     run_dir, client = traced_up(EXAMPLES / "pump" / "project.yaml", env)
-    bad = loom(run_dir, "set", "pump.nonexistent=1", env={})
+    bad = loom(run_dir, "set", "pump.nonexistent=1", env={})  # the CLI itself untraced: the solver's span is the root
     assert bad.returncode == 1
+    spans = collector.wait_for(lambda got: any(s.name == "SolverServicer/Propagate" for _, s in got))
+    (server,) = [s for service, s in spans if s.name == "SolverServicer/Propagate"]
+    assert server.status.code == server.status.STATUS_CODE_ERROR and "nonexistent" in server.status.message
     port = int((run_dir / "ports" / "solver.port.metrics").read_text())
     body = urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=10).read().decode()
     fails = {s.labels.get("reason"): s.value for f in text_string_to_metric_families(body)

@@ -95,3 +95,16 @@ def test_a_journal_without_start_offsets_gains_the_table_and_reads_as_before(tmp
         assert j.revision(2).timings[0].start == 0.0
     finally:
         j.close()
+
+
+def test_the_waterfall_orders_by_start_and_keeps_revisions_without_offsets():
+    from datetime import datetime
+
+    from loom.cli._trace import BAR, bar, waterfall
+    from loom.client import Revision
+
+    rev = Revision(3, datetime(2026, 1, 1), "cli", "", {}, [], {"b": 0.2, "a": 0.1, "c": 0.05}, 0,
+                   evaluations={"a": 1, "b": 3, "c": 1}, starts={"a": 0.0, "b": 0.1})
+    rows = waterfall(rev)
+    assert [r["model"] for r in rows] == ["a", "b", "c"] and rows[1]["evaluations"] == 3 and rows[2]["start"] is None
+    assert bar(0.0, 0.1, 0.3).startswith("█") and len(bar(0.1, 0.2, 0.3)) <= BAR and bar(None, 0.05, 0.3) == ""
