@@ -335,6 +335,8 @@ class _Pods:
         by_number = {str(p["containerPort"]): str(ports[p["name"]]) for p in c["ports"]}
         command = [sys.executable, *c["command"][1:]]
         for i, arg in enumerate(command):
+            if i == 0:  # this Python, wherever it is (a checkout under /tmp must not be taken for the pod's /tmp)
+                continue
             for mount, folder in paths.items():
                 if arg == mount or arg.startswith(mount + "/"):
                     command[i] = folder + arg[len(mount):]
