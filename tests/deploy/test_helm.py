@@ -293,15 +293,17 @@ def _free_port() -> int:
 
 
 def _healthy(port: int, deadline: float) -> bool:
-    while time.monotonic() < deadline:
-        with grpc.insecure_channel(f"127.0.0.1:{port}") as channel:
-            try:
-                reply = health_pb2_grpc.HealthStub(channel).Check(health_pb2.HealthCheckRequest(service=""), timeout=1)
+    """Whether the health service on ``port`` says SERVING before ``deadline``: its Watch stream, which waits for
+    the server to listen (wait_for_ready) and then reports each change, so nothing is polled."""
+    with grpc.insecure_channel(f"127.0.0.1:{port}") as channel:
+        try:
+            for reply in health_pb2_grpc.HealthStub(channel).Watch(
+                    health_pb2.HealthCheckRequest(service=""), timeout=max(deadline - time.monotonic(), 0.1),
+                    wait_for_ready=True):
                 if reply.status == health_pb2.HealthCheckResponse.SERVING:
                     return True
-            except grpc.RpcError:
-                pass
-        time.sleep(0.2)
+        except grpc.RpcError:
+            return False
     return False
 
 
@@ -474,13 +476,10 @@ def test_kube_play_runs_the_b_pillar_scenario(helm: str, tmp_path: Path) -> None
                 pod_man("network", "connect", "--alias", glass, network, infra)
         pod_man("kube", "play", "--network", network, str(solver), timeout=600)
         cli_env = {**env, "LOOM_SOLVER": f"127.0.0.1:{port}"}
-        deadline = time.monotonic() + 300
-        while True:  # the solver serves once every model answered and the initial solve is committed
-            status = subprocess.run([LOOM, "get", "form.b_pillar_scale"], env=cli_env,
-                                    capture_output=True, text=True, timeout=60, cwd=tmp_path)
-            if status.returncode == 0 or time.monotonic() > deadline:
-                break
-            time.sleep(2)
+        # the solver serves once every model answered and the initial solve is committed
+        _healthy(port, time.monotonic() + 300)
+        status = subprocess.run([LOOM, "get", "form.b_pillar_scale"], env=cli_env,
+                                capture_output=True, text=True, timeout=60, cwd=tmp_path)
         logs = pod_man("logs", f"{release}-loom-solver-pod-0-solver", check=False)
         assert status.returncode == 0, status.stderr + logs.stdout + logs.stderr
         run = subprocess.run([LOOM, "run", str(ROOT / "scenarios" / "b_pillar.yaml")],

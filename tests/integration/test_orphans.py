@@ -41,6 +41,8 @@ def _wait(what: str, done: Callable[[], bool], timeout: float = 60.0) -> None:
     deadline = time.monotonic() + timeout
     while not done():
         assert time.monotonic() < deadline, f"{what}: not within {timeout:g} s"
+        # a condition of other processes (a pid gone that is not our child, a run file rewritten by the
+        # launcher): nothing notifies this process of it, so it is checked again after a short pause
         time.sleep(0.05)
 
 
@@ -179,7 +181,7 @@ def _bind_when_free(port: int, timeout: float = 30.0) -> socket.socket:
             return socket.create_server(("127.0.0.1", port))
         except OSError:
             assert time.monotonic() < deadline, f"port {port} still taken after {timeout:g} s"
-            time.sleep(0.05)
+            time.sleep(0.05)  # a port freed by another process notifies nobody: try the bind again
 
 
 def test_a_child_that_keeps_dying_is_given_up_and_status_says_so_with_its_log(up):
