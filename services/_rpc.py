@@ -42,6 +42,14 @@ def _server_span(servicer: Any, name: str, request: Any, context: Any) -> Any:
                                         attributes=attributes)
 
 
+def _failed(span, exc: BaseException) -> None:  # noqa: ANN001
+    """Mark ``span`` as ended by ``exc``."""
+    from opentelemetry import trace
+
+    span.record_exception(exc)
+    span.set_status(trace.Status(trace.StatusCode.ERROR, str(exc)))
+
+
 def _traced(method: Callable, name: str) -> Callable:
     """``method`` run inside a server span; the span is current while the method's code runs."""
     from opentelemetry import context as otel_context
@@ -64,8 +72,7 @@ def _traced(method: Callable, name: str) -> Callable:
                         otel_context.detach(token)
                     yield item
             except BaseException as exc:
-                span.record_exception(exc)
-                span.set_status(trace.Status(trace.StatusCode.ERROR, str(exc)))
+                _failed(span, exc)
                 raise
             finally:
                 span.end()
@@ -80,8 +87,7 @@ def _traced(method: Callable, name: str) -> Callable:
             span.set_attribute("loom.response_bytes", response.ByteSize())
             return response
         except BaseException as exc:
-            span.record_exception(exc)
-            span.set_status(trace.Status(trace.StatusCode.ERROR, str(exc)))
+            _failed(span, exc)
             raise
         finally:
             otel_context.detach(token)
