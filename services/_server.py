@@ -46,7 +46,8 @@ from grpc_reflection.v1alpha import reflection, reflection_pb2, reflection_pb2_g
 
 from loom import _telemetry
 from loom._exceptions import LoomError
-from loom.access import TokenStore
+from loom import pki
+from loom.access import TOKENS, TokenStore
 from loom.client import CHANNEL_OPTIONS
 from loom.credentials import Credentials
 
@@ -145,6 +146,16 @@ def security_from_args(args: argparse.Namespace, *, tokens: str = "", allow: Seq
                         "LOOM_TLS_CA)")
     return ServerSecurity(args.tls_cert, args.tls_key, args.tls_ca, tokens=getattr(args, "tokens", "") or tokens,
                           allow=tuple(allow) if allow is not None else None, serves=serves)
+
+
+def default_from_project(args: argparse.Namespace, security_dir: Path | None, identity: str) -> None:
+    """Fill the TLS flags and --tokens, when no TLS flag was given, from a secured project's security folder:
+    ``certs/IDENTITY.crt`` and ``.key``, ``ca.crt``, ``tokens.json`` (``security_dir`` None: nothing to fill)."""
+    if security_dir is None or args.tls_cert or args.tls_key or args.tls_ca:
+        return
+    files = pki.paths(security_dir, identity)
+    args.tls_cert, args.tls_key, args.tls_ca = str(files.cert), str(files.key), str(files.ca)
+    args.tokens = getattr(args, "tokens", "") or str(security_dir / TOKENS)
 
 
 def is_loopback(host: str) -> bool:

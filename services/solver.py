@@ -35,8 +35,8 @@ from grpc_health.v1 import health_pb2
 from grpc_health.v1.health import HealthServicer
 from grpc_status import rpc_status
 
-from loom import _telemetry, codec, pki
-from loom.access import TOKENS, Identity, Security
+from loom import _telemetry, codec
+from loom.access import Identity, Security
 from loom._exceptions import IncompatibleModel, LoomError, ModelTimeout, ModelUnavailable
 from loom._status import DOMAIN, status_of, status_proto
 from loom.client import GrpcModelClient, ReplicatedModelClient
@@ -64,6 +64,7 @@ from ._server import (
     check_exposure,
     configure_logging,
     create_server,
+    default_from_project,
     observe,
     env_default,
     security_from_args,
@@ -572,10 +573,8 @@ def build_server(engine: Engine, *, address: str = "127.0.0.1:0", workers: int =
 def server_security(args: argparse.Namespace, project: Project) -> ServerSecurity | None:
     """The solver's TLS and roles: its flags, else the project's security folder (certs/solver.crt, tokens.json)."""
     sec = project.security
-    if sec is not None and project.security_dir is not None and not (args.tls_cert or args.tls_key or args.tls_ca):
-        files = pki.paths(project.security_dir, sec.solver)
-        args.tls_cert, args.tls_key, args.tls_ca = str(files.cert), str(files.key), str(files.ca)
-        args.tokens = args.tokens or str(project.security_dir / TOKENS)
+    if sec is not None:
+        default_from_project(args, project.security_dir, sec.solver)
     security = security_from_args(args, serves="the solver")
     if security is None:
         if sec is not None:

@@ -16,9 +16,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from loom import pki
 from loom._exceptions import LoomError
-from loom.access import TOKENS
 from loom.client import SolverClient
 from loom.models.evolution import Workbench
 from loom.project import load_project
@@ -29,6 +27,7 @@ from .._server import (
     add_common_flags,
     add_token_flags,
     configure_logging,
+    default_from_project,
     env_default,
     security_from_args,
     serve_until_signalled,
@@ -46,10 +45,8 @@ def _security(args: argparse.Namespace) -> tuple[ServerSecurity | None, str]:
     """The service's security, and the name of the solver's identity."""
     project = load_project(args.project) if args.project else None
     sec = project.security if project is not None else None
-    if project is not None and project.security_dir is not None and not (args.tls_cert or args.tls_key or args.tls_ca):
-        files = pki.paths(project.security_dir, IDENTITY)
-        args.tls_cert, args.tls_key, args.tls_ca = str(files.cert), str(files.key), str(files.ca)
-        args.tokens = args.tokens or str(project.security_dir / TOKENS)
+    if project is not None:
+        default_from_project(args, project.security_dir, IDENTITY)
     security = security_from_args(args, serves="the evolution service")
     if security is None:
         return None, "solver"
