@@ -7,25 +7,313 @@ the engine and the clients test that one attribute and do no span work.  On, whe
 - ``OTEL_TRACES_EXPORTER`` names an exporter other than ``none`` (``otlp``, ``console``), or it is
   unset and ``OTEL_EXPORTER_OTLP_ENDPOINT`` or ``OTEL_EXPORTER_OTLP_TRACES_ENDPOINT`` is set,
 
-:func:`configure` installs a tracer provider with a batching processor and the OTLP exporter over gRPC
-(``opentelemetry-exporter-otlp-proto-grpc``, which reads its endpoint, headers, TLS and timeout from the
-``OTEL_EXPORTER_OTLP_*`` variables itself).  The service name is ``OTEL_SERVICE_NAME`` if set, else the
-one the server gives (``loom-solver``, ``loom-model-glass``).
+:func:`configure` makes a :class:`Tracer` that exports through the OpenTelemetry SDK's exporters (OTLP over
+gRPC from ``opentelemetry-exporter-otlp-proto-grpc``, which reads its endpoint, headers, TLS and timeout from
+the ``OTEL_EXPORTER_OTLP_*`` variables itself; or the console).
 
-Trace context travels as W3C ``traceparent`` (the propagators of ``OTEL_PROPAGATORS``, by default
-tracecontext and baggage) in gRPC metadata: :func:`inject` gives the pairs to send, :func:`extract`
-reads them back.  Plain Python: no gRPC here, so that the engine may use it.
+Why not the SDK's own tracer: a span of the SDK, with its context attached, the W3C propagators' inject and
+extract and its span processor, costs about 70 µs on the caller's side of a hop and 100 µs on the host's
+(measured on the 2-core machine), which is more than a third of a whole model call; issue 10 asks for ≤ 5 %.
+So a span here is a small record made on the way — two ids, two clock readings, the attributes — and the
+SDK's objects (``ReadableSpan``) are built from it afterwards, on a thread of its own, in batches handed to
+the SDK's exporter.  What reaches the collector is the same: the same ids, parents, kinds, times, attributes,
+status and exception events, the resource with ``service.name``.
+
+Trace context travels as a W3C ``traceparent`` in gRPC metadata (:func:`inject`, :func:`extract`), written
+and parsed here; ``tracestate`` of an incoming call is passed on to the calls made under it.  Sampling follows
+``OTEL_TRACES_SAMPLER`` (and ``_ARG``): ``parentbased_always_on`` (the default), ``parentbased_always_off``,
+``parentbased_traceidratio``, ``always_on``, ``always_off``, ``traceidratio``, as the specification defines
+them.  Batching follows ``OTEL_BSP_SCHEDULE_DELAY``, ``OTEL_BSP_MAX_EXPORT_BATCH_SIZE`` and
+``OTEL_BSP_MAX_QUEUE_SIZE``.  Plain Python: no gRPC here, so that the engine may use it.
 """
 
 from __future__ import annotations
 
+import atexit
+import contextvars
+import logging
 import os
+import random
+import re
+import threading
+import time
+from collections import deque
 from collections.abc import Iterable, Mapping
-from typing import Any
+from typing import Any, NamedTuple
+
+log = logging.getLogger("loom.telemetry")
 
 #: The tracer when tracing is on, else None.  Read it at the point of use (``_telemetry.TRACER``).
-TRACER: Any = None
-_PROVIDER: Any = None
+TRACER: Tracer | None = None
+
+_MASK64 = (1 << 64) - 1
+_TRACEPARENT = re.compile(r"([0-9a-f]{2})-([0-9a-f]{32})-([0-9a-f]{16})-([0-9a-f]{2})(-.*)?")
+
+
+class Parent(NamedTuple):
+    """A span's parent as far as its trace goes: ids, whether it is sampled, whether it came over the wire."""
+
+    trace_id: int
+    span_id: int
+    sampled: bool
+    remote: bool = True
+    tracestate: str = ""
+
+
+class Span:
+    """One operation: made by :meth:`Tracer.start_span`, ended by :meth:`end` (or by leaving its ``with``).
+
+    Inside ``with span:`` it is the current span of this thread or task (what :func:`inject` sends on, what
+    the JSON log lines name).  An unsampled span keeps its ids, so its children know, and is never exported.
+    """
+
+    __slots__ = ("_token", "attributes", "end_ns", "error", "kind", "name", "parent", "sampled", "span_id",
+                 "start_ns", "trace_id", "tracestate", "tracer")
+
+    def __init__(self, tracer: Tracer, name: str, trace_id: int, parent: Parent | None, sampled: bool, kind: str,
+                 attributes: dict[str, Any]) -> None:
+        self.tracer = tracer
+        self.name = name
+        self.trace_id = trace_id
+        self.span_id = random.getrandbits(64) or 1
+        self.parent = parent
+        self.tracestate = parent.tracestate if parent is not None else ""
+        self.sampled = sampled
+        self.kind = kind
+        self.attributes = attributes
+        self.error: BaseException | None = None
+        self.start_ns = time.time_ns()
+        self.end_ns = 0
+        self._token: contextvars.Token | None = None
+
+    @property
+    def recording(self) -> bool:
+        return self.sampled
+
+    def set_attribute(self, key: str, value: Any) -> None:
+        self.attributes[key] = value
+
+    def fail(self, exc: BaseException) -> None:
+        """Mark the span as ended by ``exc`` (status ERROR and an ``exception`` event)."""
+        self.error = exc
+
+    def end(self) -> None:
+        if self.end_ns:
+            return
+        self.end_ns = time.time_ns()
+        if self.sampled:
+            self.tracer._ended(self)
+
+    def traceparent(self) -> str:
+        return f"00-{self.trace_id:032x}-{self.span_id:016x}-{'01' if self.sampled else '00'}"
+
+    def ids(self) -> tuple[str, str]:
+        return f"{self.trace_id:032x}", f"{self.span_id:016x}"
+
+    def __enter__(self) -> Span:
+        self._token = _CURRENT.set(self)
+        return self
+
+    def __exit__(self, kind, exc, tb) -> None:  # noqa: ANN001
+        if exc is not None:
+            self.fail(exc)
+        if self._token is not None:
+            _CURRENT.reset(self._token)
+            self._token = None
+        self.end()
+
+
+_CURRENT: contextvars.ContextVar[Span | None] = contextvars.ContextVar("loom_span", default=None)
+#: The default of ``parent=``: the current span.
+CURRENT: Any = object()
+
+
+def current() -> Span | None:
+    """The current span (None when there is none or tracing is off)."""
+    return _CURRENT.get()
+
+
+class _Sampler:
+    """``OTEL_TRACES_SAMPLER`` as the specification defines it, for the decision of a span's start."""
+
+    KINDS = ("always_on", "always_off", "traceidratio", "parentbased_always_on", "parentbased_always_off",
+             "parentbased_traceidratio")
+
+    def __init__(self, name: str, arg: str) -> None:
+        name = (name or "parentbased_always_on").strip().lower()
+        if name not in self.KINDS:
+            raise ValueError(f"OTEL_TRACES_SAMPLER={name!r}: Loom knows {', '.join(self.KINDS)}")
+        self.parent_based = name.startswith("parentbased_")
+        root = name.removeprefix("parentbased_")
+        ratio = 1.0 if root == "always_on" else 0.0 if root == "always_off" else None
+        if ratio is None:
+            try:
+                ratio = float(arg) if arg.strip() else 1.0
+            except ValueError:
+                raise ValueError(f"OTEL_TRACES_SAMPLER_ARG={arg!r}: a ratio between 0 and 1") from None
+            if not 0.0 <= ratio <= 1.0:
+                raise ValueError(f"OTEL_TRACES_SAMPLER_ARG={arg!r}: a ratio between 0 and 1")
+        # TraceIdRatioBased: sampled when the trace id's lower 64 bits are below ratio * 2**64.
+        self.bound = round(ratio * (_MASK64 + 1))
+
+    def sampled(self, trace_id: int, parent: Parent | None) -> bool:
+        if parent is not None and self.parent_based:
+            return parent.sampled
+        return (trace_id & _MASK64) < self.bound
+
+
+class Tracer:
+    """Makes spans and exports the sampled ones through an OpenTelemetry SDK exporter, in batches on a thread."""
+
+    def __init__(self, service_name: str, exporter: Any, *, simple: bool = False,
+                 env: Mapping[str, str] = os.environ) -> None:
+        from opentelemetry.sdk.resources import Resource
+        from opentelemetry.sdk.util.instrumentation import InstrumentationScope
+
+        from loom import __version__
+
+        self.resource = Resource.create({"service.name": env.get("OTEL_SERVICE_NAME") or service_name})
+        self.scope = InstrumentationScope("loom", __version__)
+        self.exporter = exporter
+        self.sampler = _Sampler(env.get("OTEL_TRACES_SAMPLER", ""), env.get("OTEL_TRACES_SAMPLER_ARG", ""))
+        self.simple = simple
+        self.delay = _env_int(env, "OTEL_BSP_SCHEDULE_DELAY", 5000) / 1000.0
+        self.batch = max(1, _env_int(env, "OTEL_BSP_MAX_EXPORT_BATCH_SIZE", 512))
+        self.queue: deque[Span] = deque()
+        self.limit = max(self.batch, _env_int(env, "OTEL_BSP_MAX_QUEUE_SIZE", 2048))
+        self.dropped = 0
+        self._wake = threading.Condition()
+        self._closed = False
+        self._idle = threading.Event()
+        self._idle.set()
+        self._thread: threading.Thread | None = None
+        if not simple:
+            self._thread = threading.Thread(target=self._work, name="loom-span-export", daemon=True)
+            self._thread.start()
+
+    # -- making spans ----------------------------------------------------------------
+    def start_span(self, name: str, *, parent: Any = CURRENT, kind: str = "internal",
+                   attributes: dict[str, Any] | None = None) -> Span:
+        """A span, child of ``parent`` (a :class:`Span`, a :class:`Parent` from :func:`extract`, None for a
+        new trace; by default the current span); ``kind``: internal, server or client."""
+        if parent is CURRENT:
+            parent = _CURRENT.get()
+        if isinstance(parent, Span):
+            parent = Parent(parent.trace_id, parent.span_id, parent.sampled, False, parent.tracestate)
+        trace_id = parent.trace_id if parent is not None else (random.getrandbits(128) or 1)
+        return Span(self, name, trace_id, parent, self.sampler.sampled(trace_id, parent), kind,
+                    dict(attributes) if attributes else {})
+
+    #: A span made current by its ``with``: the same object (the name the SDK gives this use).
+    start_as_current_span = start_span
+
+    # -- exporting -------------------------------------------------------------------
+    def _ended(self, span: Span) -> None:
+        if self.simple:
+            self._export([span])
+            return
+        queue = self.queue
+        if len(queue) >= self.limit:
+            self.dropped += 1
+            return
+        queue.append(span)
+        if len(queue) >= self.batch:
+            with self._wake:
+                self._wake.notify()
+
+    def _work(self) -> None:
+        while True:
+            with self._wake:
+                if not self.queue and not self._closed:
+                    self._wake.wait(self.delay)
+                closed = self._closed
+            self._drain()
+            if closed:
+                return
+
+    def _drain(self) -> None:
+        self._idle.clear()
+        try:
+            while self.queue:
+                batch = [self.queue.popleft() for _ in range(min(self.batch, len(self.queue)))]
+                self._export(batch)
+            if self.dropped:
+                log.warning("tracing: %d spans dropped, the export queue (OTEL_BSP_MAX_QUEUE_SIZE=%d) was full",
+                            self.dropped, self.limit)
+                self.dropped = 0
+        finally:
+            self._idle.set()
+
+    def _export(self, spans: list[Span]) -> None:
+        readable = []
+        for k, span in enumerate(spans, start=1):
+            readable.append(self._readable(span))
+            if k % 32 == 0:
+                time.sleep(0)  # let a thread that serves calls have the interpreter between spans
+        try:
+            self.exporter.export(readable)
+        except Exception:  # noqa: BLE001 - an exporter's failure never reaches the traced code
+            log.exception("tracing: exporting %d spans failed", len(readable))
+
+    def _readable(self, span: Span) -> Any:
+        from opentelemetry.sdk.trace import Event, ReadableSpan
+        from opentelemetry.trace import SpanContext, SpanKind, Status, StatusCode, TraceFlags, TraceState
+
+        state = TraceState.from_header([span.tracestate]) if span.tracestate else None
+        context = SpanContext(span.trace_id, span.span_id, is_remote=False, trace_flags=TraceFlags(1),
+                              trace_state=state)
+        parent = None
+        if span.parent is not None:
+            parent = SpanContext(span.parent.trace_id, span.parent.span_id, is_remote=span.parent.remote,
+                                 trace_flags=TraceFlags(1 if span.parent.sampled else 0), trace_state=state)
+        status, events = Status(StatusCode.UNSET), ()
+        if span.error is not None:
+            exc = span.error
+            status = Status(StatusCode.ERROR, f"{type(exc).__name__}: {exc}")
+            events = (Event("exception", {"exception.type": type(exc).__qualname__, "exception.message": str(exc)},
+                            timestamp=span.end_ns),)
+        kind = {"server": SpanKind.SERVER, "client": SpanKind.CLIENT}.get(span.kind, SpanKind.INTERNAL)
+        return ReadableSpan(name=span.name, context=context, parent=parent, resource=self.resource,
+                            attributes=span.attributes, events=events, kind=kind, status=status,
+                            start_time=span.start_ns, end_time=span.end_ns, instrumentation_scope=self.scope)
+
+    def flush(self, timeout: float = 10.0) -> bool:
+        """Export what is queued now; whether it was done within ``timeout`` seconds."""
+        if self.simple:
+            return True
+        deadline = time.monotonic() + timeout
+        while self.queue or not self._idle.is_set():
+            with self._wake:
+                self._wake.notify()
+            if not self._idle.wait(max(0.0, deadline - time.monotonic())) or time.monotonic() > deadline:
+                return not self.queue
+            if self.queue:
+                time.sleep(0.001)
+        return True
+
+    def shutdown(self) -> None:
+        """Export what is queued, stop the thread and shut the exporter down."""
+        with self._wake:
+            self._closed = True
+            self._wake.notify()
+        if self._thread is not None:
+            self._thread.join(timeout=30)
+        else:
+            self._drain()
+        try:
+            self.exporter.shutdown()
+        except Exception:  # noqa: BLE001
+            log.exception("tracing: shutting the exporter down failed")
+
+
+def _env_int(env: Mapping[str, str], key: str, default: int) -> int:
+    raw = env.get(key, "").strip()
+    if not raw:
+        return default
+    try:
+        return int(raw)
+    except ValueError:
+        raise ValueError(f"{key}={raw!r}: a whole number") from None
 
 
 def wanted(env: Mapping[str, str] = os.environ) -> bool:
@@ -42,24 +330,19 @@ def configure(service_name: str, *, exporter: Any = None, simple: bool = False) 
     """Turn tracing on if the environment asks for it (or ``exporter`` is given: tests pass an in-memory one).
 
     Returns whether tracing is on.  ``simple``: export each span as it ends instead of in batches.
-    Calling it again replaces the provider (the previous one is shut down, flushing what it holds).
+    Calling it again replaces the tracer (the previous one is shut down, exporting what it holds).
     """
-    global TRACER, _PROVIDER
+    global TRACER
     if exporter is None and not wanted():
         return False
-    from opentelemetry.sdk.resources import Resource
-    from opentelemetry.sdk.trace import TracerProvider
-    from opentelemetry.sdk.trace.export import BatchSpanProcessor, SimpleSpanProcessor
-
     if exporter is None:
         exporter = _exporter_from_env()
-    provider = TracerProvider(resource=Resource.create(
-        {"service.name": os.environ.get("OTEL_SERVICE_NAME") or service_name}))
-    provider.add_span_processor(SimpleSpanProcessor(exporter) if simple else BatchSpanProcessor(exporter))
-    if _PROVIDER is not None:
-        _PROVIDER.shutdown()
-    _PROVIDER = provider
-    TRACER = provider.get_tracer("loom")
+    tracer = Tracer(service_name, exporter, simple=simple)
+    if TRACER is not None:
+        TRACER.shutdown()
+    else:
+        atexit.register(shutdown)
+    TRACER = tracer
     return True
 
 
@@ -82,42 +365,45 @@ def _exporter_from_env() -> Any:
 
 def shutdown() -> None:
     """Export what is pending and turn tracing off."""
-    global TRACER, _PROVIDER
-    if _PROVIDER is not None:
-        _PROVIDER.shutdown()
-    TRACER = _PROVIDER = None
+    global TRACER
+    tracer, TRACER = TRACER, None
+    if tracer is not None:
+        tracer.shutdown()
 
 
 def inject() -> tuple[tuple[str, str], ...]:
     """The current trace context as metadata pairs (empty when tracing is off or no span is current)."""
-    if TRACER is None:
+    span = _CURRENT.get() if TRACER is not None else None
+    if span is None:
         return ()
-    from opentelemetry import propagate
-
-    carrier: dict[str, str] = {}
-    propagate.inject(carrier)
-    return tuple(carrier.items())
+    if span.tracestate:
+        return ("traceparent", span.traceparent()), ("tracestate", span.tracestate)
+    return (("traceparent", span.traceparent()),)
 
 
-def extract(metadata: Iterable[tuple[str, Any]]) -> Any:
-    """The trace context that ``metadata`` (gRPC's invocation metadata) carries, or None."""
+def extract(metadata: Iterable[tuple[str, Any]]) -> Parent | None:
+    """The trace context that ``metadata`` (gRPC's invocation metadata) carries, or None (none, or not valid
+    W3C trace context: the call then starts a trace of its own)."""
     if TRACER is None:
         return None
-    carrier = {k: v for k, v in metadata if isinstance(v, str) and k in ("traceparent", "tracestate", "baggage")}
-    if "traceparent" not in carrier:
+    header, state = None, ""
+    for key, value in metadata:
+        if key == "traceparent" and isinstance(value, str):
+            header = value
+        elif key == "tracestate" and isinstance(value, str):
+            state = value[:512]
+    if header is None or len(header) > 512:
         return None
-    from opentelemetry import propagate
-
-    return propagate.extract(carrier)
+    match = _TRACEPARENT.fullmatch(header.strip().lower())
+    if match is None:
+        return None
+    version, trace, span, flags, rest = match.groups()
+    if version == "ff" or (version == "00" and rest) or set(trace) == {"0"} or set(span) == {"0"}:
+        return None
+    return Parent(int(trace, 16), int(span, 16), bool(int(flags, 16) & 1), True, state)
 
 
 def current_ids() -> tuple[str, str]:
     """(trace id, span id) in hex of the current span; ("", "") when there is none or tracing is off."""
-    if TRACER is None:
-        return "", ""
-    from opentelemetry import trace
-
-    ctx = trace.get_current_span().get_span_context()
-    if not ctx.is_valid:
-        return "", ""
-    return f"{ctx.trace_id:032x}", f"{ctx.span_id:016x}"
+    span = _CURRENT.get() if TRACER is not None else None
+    return span.ids() if span is not None else ("", "")

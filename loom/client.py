@@ -121,11 +121,9 @@ def channel(address: str, credentials: Credentials | None = None, *, server_name
 
 # -- models ------------------------------------------------------------------------
 def _traced_call(call: Callable, request, timeout: float | None):  # noqa: ANN001, ANN202
-    from opentelemetry import trace
-
-    span = trace.get_current_span()
+    span = _telemetry.current()
     response = call(request, timeout=timeout, metadata=_telemetry.inject())
-    if span.is_recording():
+    if span is not None and span.recording:
         span.set_attribute("loom.request_bytes", request.ByteSize())
         span.set_attribute("loom.response_bytes", response.ByteSize())
     return response
@@ -559,7 +557,7 @@ class SolverClient:
         events: list[Event] = []
         started = time.perf_counter()
         if _telemetry.TRACER is not None:  # the root of the propagation's trace, its context to the solver
-            with _telemetry.TRACER.start_as_current_span("loom.client.propagate", attributes={
+            with _telemetry.TRACER.start_span("loom.client.propagate", kind="client", attributes={
                     "loom.changes": len(request.changes), "loom.dry_run": dry_run}):
                 return self._propagate(request, events, started, on_event, timeout, _telemetry.inject())
         return self._propagate(request, events, started, on_event, timeout, ())

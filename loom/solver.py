@@ -481,7 +481,7 @@ class Engine:
         if tracer is None:  # tracing off: not one span call on the way
             return self._propagate_run(state, head, values, seeds, force, dry_run, author, message, emit, wanted,
                                        record_models, typed, None)
-        with tracer.start_as_current_span("loom.propagate", attributes={
+        with tracer.start_span("loom.propagate", attributes={
                 "loom.base_revision": head, "loom.dry_run": dry_run, "loom.changes": len(values),
                 "loom.inputs": sorted(values)[:32], "loom.message": message}) as span:
             outcome = self._propagate_run(state, head, values, seeds, force, dry_run, author, message, emit, wanted,
@@ -674,14 +674,9 @@ class _Run:
         #: When the propagation started (perf_counter), and model -> seconds from then to its first evaluation.
         self.started = started or time.perf_counter()
         self.starts: dict[str, float] = {}
-        #: The propagation's span when tracing is on (None: off), and its context, the parent of every
-        #: evaluation's span on whichever thread of the pool it runs.
+        #: The propagation's span when tracing is on (None: off): the parent of every evaluation's span, on
+        #: whichever thread of the pool it runs.
         self.span = span
-        self.context = None
-        if span is not None:
-            from opentelemetry import trace
-
-            self.context = trace.set_span_in_context(span)
         self.loop_of: dict[str, str] = {}
         #: {model: outputs to compute (None: all)}, or None for everything; see Engine.needed.
         self.wanted = wanted
@@ -737,7 +732,7 @@ class _Run:
         if self.span is None:
             reply = self._call(model, inputs, asked)
         else:
-            with _telemetry.TRACER.start_as_current_span(f"loom.evaluate {model}", context=self.context, attributes={
+            with _telemetry.TRACER.start_span(f"loom.evaluate {model}", parent=self.span, kind="client", attributes={
                     "loom.model": model, "loom.iteration": iteration, "loom.loop": self.loop_of.get(model, ""),
                     "loom.cache_hit": False}):
                 reply = self._call(model, inputs, asked)

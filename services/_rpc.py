@@ -30,49 +30,40 @@ def _internal(name: str, exc: Exception) -> LoomError:
 
 def _server_span(servicer: Any, name: str, request: Any, context: Any) -> Any:
     """A SERVER span of this call, child of the trace context the caller sent in its metadata (tracing on)."""
-    from opentelemetry.trace import SpanKind
-
-    parent = _telemetry.extract(context.invocation_metadata() or ())
-    attributes = {"rpc.system": "grpc", "rpc.service": type(servicer).__name__, "rpc.method": name,
-                  "loom.request_bytes": request.ByteSize()}
-    model = getattr(servicer, "name", "")
-    if model:
-        attributes["loom.model"] = model
-    return _telemetry.TRACER.start_span(f"{type(servicer).__name__}/{name}", context=parent, kind=SpanKind.SERVER,
-                                        attributes=attributes)
-
-
-def _failed(span, exc: BaseException) -> None:  # noqa: ANN001
-    """Mark ``span`` as ended by ``exc``."""
-    from opentelemetry import trace
-
-    span.record_exception(exc)
-    span.set_status(trace.Status(trace.StatusCode.ERROR, str(exc)))
+    span = _telemetry.TRACER.start_span(f"{type(servicer).__name__}/{name}",
+                                        parent=_telemetry.extract(context.invocation_metadata() or ()),
+                                        kind="server")
+    if span.recording:
+        attributes = span.attributes
+        attributes["rpc.system"] = "grpc"
+        attributes["rpc.service"] = type(servicer).__name__
+        attributes["rpc.method"] = name
+        attributes["loom.request_bytes"] = request.ByteSize()
+        model = getattr(servicer, "name", "")
+        if model:
+            attributes["loom.model"] = model
+    return span
 
 
 def _traced(method: Callable, name: str) -> Callable:
     """``method`` run inside a server span; the span is current while the method's code runs."""
-    from opentelemetry import context as otel_context
-    from opentelemetry import trace
-
     if inspect.isgeneratorfunction(method):
         @functools.wraps(method)
         def stream(self, request, context):  # noqa: ANN001, ANN202
             span = _server_span(self, name, request, context)
-            ctx = trace.set_span_in_context(span)
             gen = method(self, request, context)
             try:
-                while True:  # each step of the generator in the span's context, whichever thread resumes it
-                    token = otel_context.attach(ctx)
+                while True:  # each step of the generator with the span current, whichever thread resumes it
+                    token = _telemetry._CURRENT.set(span)
                     try:
                         item = next(gen)
                     except StopIteration:
                         return
                     finally:
-                        otel_context.detach(token)
+                        _telemetry._CURRENT.reset(token)
                     yield item
             except BaseException as exc:
-                _failed(span, exc)
+                span.fail(exc)
                 raise
             finally:
                 span.end()
@@ -80,18 +71,11 @@ def _traced(method: Callable, name: str) -> Callable:
 
     @functools.wraps(method)
     def unary(self, request, context):  # noqa: ANN001, ANN202
-        span = _server_span(self, name, request, context)
-        token = otel_context.attach(trace.set_span_in_context(span))
-        try:
+        with _server_span(self, name, request, context) as span:
             response = method(self, request, context)
-            span.set_attribute("loom.response_bytes", response.ByteSize())
+            if span.recording:
+                span.attributes["loom.response_bytes"] = response.ByteSize()
             return response
-        except BaseException as exc:
-            _failed(span, exc)
-            raise
-        finally:
-            otel_context.detach(token)
-            span.end()
     return unary
 
 
