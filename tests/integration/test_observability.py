@@ -169,3 +169,40 @@ def test_a_failed_propagation_is_counted_by_reason_and_its_span_says_so(traced_u
     fails = {s.labels.get("reason"): s.value for f in text_string_to_metric_families(body)
              if f.name == "loom_propagation_failures" for s in f.samples if s.name.endswith("_total")}
     assert fails.get("NOT_FOUND") == 1
+
+
+def test_a_door_propagation_is_one_trace_with_a_span_per_model(traced_up, collector):
+    """The door (form, two glass replicas, cost, ergonomics): `loom set form.b_pillar_scale=1.4` is one trace in
+    which each model's evaluation is a child of the propagation and each host's span a child of that evaluation."""
+    env = otel_env(collector)
+    run_dir, client = traced_up(EXAMPLES / "door" / "project.yaml", env)
+    loom(run_dir, "set", "form.b_pillar_scale=1.4", env=env, check=True)
+    models = {"form", "glass", "cost", "ergonomics"}
+
+    def complete(spans: list) -> bool:
+        hosts = {service for service, s in spans if s.name == "ModelServicer/EvaluateModel"}
+        return "loom.client.propagate" in {s.name for _, s in spans} and \
+            {f"loom-model-{m}" for m in models} <= hosts
+    spans = collector.wait_for(complete, timeout=120)
+    root = next(s for _, s in spans if s.name == "loom.client.propagate")
+    trace = [(service, s) for service, s in spans if s.trace_id == root.trace_id]
+    by_id = {s.span_id: s for _, s in trace}
+    (propagate,) = [s for _, s in trace if s.name == "loom.propagate"]
+    evaluations = {_attrs(s)["loom.model"]: s for _, s in trace if s.name.startswith("loom.evaluate ")}
+    assert set(evaluations) == models and len([s for _, s in trace if s.name.startswith("loom.evaluate ")]) == 4
+    assert all(s.parent_span_id == propagate.span_id for s in evaluations.values())
+    hosts = {service: s for service, s in trace if s.name == "ModelServicer/EvaluateModel"}
+    assert set(hosts) == {f"loom-model-{m}" for m in models}
+    for model, s in evaluations.items():  # each host's span is inside the evaluation that called it
+        host = hosts[f"loom-model-{model}"]
+        assert by_id[host.parent_span_id] is s
+        assert s.start_time_unix_nano <= host.start_time_unix_nano <= host.end_time_unix_nano <= s.end_time_unix_nano
+    # the solver's span reaches back to the CLI's: one trace from the command to every host
+    server = by_id[propagate.parent_span_id]
+    assert server.name == "SolverServicer/Propagate" and server.parent_span_id == root.span_id
+    assert _attrs(propagate)["loom.revision"] == client.head()
+    # glass's replicas share the trace whichever of the two served the call; the STEP and meshes show in the sizes
+    assert _attrs(evaluations["glass"])["loom.response_bytes"] > 10_000
+
+    shown = json.loads(loom(run_dir, "trace", "--json", env={}, check=True).stdout)
+    assert shown["revision"] == client.head() and {r["model"] for r in shown["models"]} == models
