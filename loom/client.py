@@ -163,7 +163,14 @@ class GrpcModelClient(ModelClient):
             code = exc.code()  # type: ignore[attr-defined]
             if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED):
                 self._renew(stub)
-            raise to_exception(exc, model=self.name) from exc
+            error = to_exception(exc, model=self.name)
+            if isinstance(error, ModelTimeout):  # where: the solver's setting it missed, the CLI's hint names
+                error = ModelTimeout(self.name, f"did not answer in time (at {self.address})",
+                                     metadata={**error.metadata, "address": self.address})
+            elif isinstance(error, ModelUnavailable) and self.address not in error.message:
+                error = ModelUnavailable(self.name, f"{error.message.removeprefix(f'{self.name}: ')} at {self.address}",
+                                         metadata={**error.metadata, "address": self.address})
+            raise error from exc
 
     def _renew(self, failed) -> None:  # noqa: ANN001
         with self._renew_lock:

@@ -195,12 +195,15 @@ def _reflection_v1_services(address: str) -> list[str]:
 def test_a_model_timeout_names_the_setting_to_raise_and_its_value(up):
     run = up(PROJECTS / "timeout.yaml")
     proc = run.loom("set", "slow.seconds=2")
+    children = json.loads((run.run_dir / "up.json").read_text())["children"]
+    address = next(c["address"] for c in children if c["name"] == "slow")
     assert proc.returncode == 1 and proc.stderr.strip() == (
-        "loom set: slow: did not answer in time; raise solver.model_timeout in the project file "
+        f"loom set: slow: did not answer in time (at {address}); raise solver.model_timeout in the project file "
         "(now 0.5 s)")
     error = json.loads(run.loom("set", "slow.seconds=2", "--json").stderr)["error"]
     assert (error["code"], error["reason"]) == ("DEADLINE_EXCEEDED", "MODEL_TIMEOUT")
-    assert error["metadata"] == {"model": "slow", "setting": "solver.model_timeout", "model_timeout": "0.5 s"}
+    assert error["metadata"] == {"model": "slow", "address": address, "setting": "solver.model_timeout",
+                                 "model_timeout": "0.5 s"}
     assert run.client.head() == 1
 
 
