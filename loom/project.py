@@ -29,6 +29,7 @@ from __future__ import annotations
 import keyword
 import math
 import re
+import zipfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -68,7 +69,9 @@ MAX_MODEL_TIMEOUT = 86_400.0
 DEFAULT_STATE_DIR = ".loom/state"
 
 _TOP_KEYS = ("name", "models", "connections", "solver", "security")
-_MODEL_KEYS = ("run", "address", "options", "replicas")
+_MODEL_KEYS = ("run", "address", "options", "replicas", "fmu")
+#: The class that hosts a model entry ``fmu: path/to/model.fmu`` (adapters/fmu; the FMU's path is its option ``fmu``).
+FMU_RUN = "loom.adapters.fmu:FmuModel"
 #: An address with this prefix is resolved by gRPC and balanced over every address the name has (round_robin).
 DNS_SCHEME = "dns:///"
 #: Most processes `loom up` starts for one model.
@@ -106,6 +109,8 @@ class ModelDecl:
     line: int = 0
     #: How many processes ``loom up`` starts for it (``run`` only); the solver spreads calls over them.
     replicas: int = 1
+    #: An FMU entry's file, absolute (then ``run`` is FMU_RUN and ``options["fmu"]`` this path); else None.
+    fmu: str | None = None
 
     @property
     def module(self) -> str:
@@ -218,12 +223,18 @@ class _Loader(YamlReader):
             if not isinstance(value, yaml.MappingNode):
                 raise self.error(value, f"{where}: expected a mapping with run or address, got {self.describe(value)}")
             fields = self.mapping(value, where, _MODEL_KEYS)
-            if ("run" in fields) == ("address" in fields):
+            if "fmu" in fields:  # an FMU: hosted as FMU_RUN, the file checked here (adapters/fmu reads it)
+                if "run" in fields or "address" in fields:
+                    raise self.error(key, f"{where}: has fmu and {'run' if 'run' in fields else 'address'}; give one")
+            elif ("run" in fields) == ("address" in fields):
                 what = "has both run and address; give one" if "run" in fields else \
-                    "needs run (package.module:Class) or address (host:port)"
+                    "needs run (package.module:Class), address (host:port) or fmu (path/to/model.fmu)"
                 raise self.error(key, f"{where}: {what}")
-            run = address = None
-            if "run" in fields:
+            run = address = fmu = None
+            if "fmu" in fields:
+                fmu = self.fmu(fields["fmu"][1], f"{where}.fmu")
+                run = FMU_RUN
+            elif "run" in fields:
                 run = self.text(fields["run"][1], f"{where}.run")
                 if not _RUN.match(run):
                     raise self.error(fields["run"][1], f"{where}.run: {run!r} is not of the form package.module:Class")
@@ -238,6 +249,10 @@ class _Loader(YamlReader):
                     if not option.isidentifier() or keyword.iskeyword(option):
                         raise self.error(option_key, f"{where}.options: {option!r} is not a keyword argument name")
                 options = dict(self.value(options_node))
+                if fmu is not None and "fmu" in options:
+                    raise self.error(options_node, f"{where}.options: fmu is the entry's own key, not an option")
+            if fmu is not None:
+                options = {"fmu": fmu, **options}
             replicas = 1
             if "replicas" in fields:
                 replicas_key, replicas_node = fields["replicas"]
@@ -247,8 +262,23 @@ class _Loader(YamlReader):
                 if isinstance(replicas, bool) or not isinstance(replicas, int) or not 1 <= replicas <= MAX_REPLICAS:
                     raise self.error(replicas_node, f"{where}.replicas: expected a whole number from 1 to "
                                                     f"{MAX_REPLICAS}, got {self.describe(replicas_node)}")
-            models[name] = ModelDecl(name, run, address, options, _line(key), replicas)
+            models[name] = ModelDecl(name, run, address, options, _line(key), replicas, fmu=fmu)
         return models
+
+    def fmu(self, node: yaml.nodes.Node, where: str) -> str:
+        """An FMU's path (relative to the project file), checked to be a zip holding modelDescription.xml."""
+        text = self.text(node, where)
+        path = (self.path.parent / text).resolve()
+        if not path.is_file():
+            raise self.error(node, f"{where}: no FMU at {text} ({path} is {'a folder' if path.is_dir() else 'missing'})")
+        try:
+            with zipfile.ZipFile(path) as archive:
+                names = set(archive.namelist())
+        except (zipfile.BadZipFile, OSError) as exc:
+            raise self.error(node, f"{where}: {text} is not an FMU: not a zip archive ({exc})") from None
+        if "modelDescription.xml" not in names:
+            raise self.error(node, f"{where}: {text} is not an FMU: the archive has no modelDescription.xml")
+        return str(path)
 
     def address(self, node: yaml.nodes.Node, where: str) -> str:
         address = self.text(node, where)

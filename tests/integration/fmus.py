@@ -1,0 +1,129 @@
+"""FMUs the tests build themselves: nothing is downloaded.
+
+:func:`build_lag` builds an FMI 2.0 co-simulation FMU with pythonfmu from the
+Python class in :data:`LAG_SOURCE` -- a first-order lag ``tau y' = gain u - y``
+stepped exactly (``y += (gain u - y)(1 - exp(-h/tau))``), so its value at the stop
+time is the closed form :func:`lag_closed_form` to rounding.  pythonfmu writes no
+units, bounds or discrete variabilities, so the builder then writes them into
+the FMU's modelDescription.xml, as a tool exporting a real model would have
+(``units``: the unit definitions to write, so that a test can also give one
+that pint has no equivalent for).
+"""
+
+from __future__ import annotations
+
+import math
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+LAG_SOURCE = '''
+import math
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Boolean, Integer, Real, String
+from pythonfmu.enums import Fmi2Status
+
+
+class Lag(Fmi2Slave):
+    description = "A first-order lag: tau dy/dt = gain u - y, y(0) = y0"
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.tau = 2.0
+        self.gain = 1.5
+        self.y0 = 0.0
+        self.frozen = False
+        self.tag = "lag"
+        self.u = 0.0
+        self.y = 0.0
+        self.rate = 0.0
+        self.steps = 0
+        self.label = ""
+        P, T = Fmi2Causality.parameter, Fmi2Variability.tunable
+        self.register_variable(Real("tau", causality=P, variability=T))
+        self.register_variable(Real("gain", causality=P, variability=T))
+        self.register_variable(Real("y0", causality=P, variability=T))
+        self.register_variable(Boolean("frozen", causality=P, variability=T))
+        self.register_variable(String("tag", causality=P, variability=T))
+        self.register_variable(Real("u", causality=Fmi2Causality.input))
+        self.register_variable(Real("y", causality=Fmi2Causality.output))
+        self.register_variable(Real("rate", causality=Fmi2Causality.output))
+        self.register_variable(Integer("steps", causality=Fmi2Causality.output))
+        self.register_variable(String("label", causality=Fmi2Causality.output))
+
+    def exit_initialization_mode(self):
+        self.y = self.y0
+        self.steps = 0
+        self.label = self.tag.upper()
+        self.rate = (self.gain * self.u - self.y) / self.tau
+
+    def do_step(self, current_time, step_size):
+        if abs(self.u) > 1000.0:
+            self.log(f"u = {self.u:g} m is beyond the actuator's range of 1000 m", status=Fmi2Status.error)
+            return False
+        if not self.frozen:
+            target = self.gain * self.u
+            self.y = target + (self.y - target) * math.exp(-step_size / self.tau)
+        self.rate = 0.0 if self.frozen else (self.gain * self.u - self.y) / self.tau
+        self.steps += 1
+        return True
+'''
+
+#: Units as the lag's description declares them: variable -> (unit, min, max).
+LAG_UNITS = {"tau": ("s", "0.001", "1000"), "gain": ("1", None, None), "y0": ("m", None, None),
+             "u": ("m", "-2000", "2000"), "y": ("m", None, None), "rate": ("m/s", None, None)}
+#: FMI unit definitions: name -> BaseUnit attributes.
+LAG_UNIT_DEFINITIONS = {"m": {"m": "1"}, "s": {"s": "1"}, "m/s": {"m": "1", "s": "-1"}, "1": {}}
+
+
+def lag_closed_form(u: float, *, tau: float = 2.0, gain: float = 1.5, y0: float = 0.0, t: float) -> float:
+    """y(t) of tau y' = gain u - y, y(0) = y0, for a constant u."""
+    return gain * u + (y0 - gain * u) * math.exp(-t / tau)
+
+
+def build_lag(dest: Path, *, units: dict[str, tuple[str, str | None, str | None]] | None = None,
+              unit_definitions: dict[str, dict[str, str]] | None = None) -> Path:
+    """Build Lag.fmu (FMI 2.0 co-simulation, pythonfmu) into ``dest``; its path."""
+    from pythonfmu.builder import FmuBuilder
+
+    dest.mkdir(parents=True, exist_ok=True)
+    script = dest / "lag.py"
+    script.write_text(LAG_SOURCE)
+    fmu = Path(FmuBuilder.build_FMU(script, dest=dest))
+    _describe(fmu, LAG_UNITS if units is None else units,
+              LAG_UNIT_DEFINITIONS if unit_definitions is None else unit_definitions)
+    return fmu
+
+
+def _describe(fmu: Path, units: dict[str, tuple[str, str | None, str | None]],
+              definitions: dict[str, dict[str, str]]) -> None:
+    """Write units, bounds and the variability of discrete variables into ``fmu``'s modelDescription.xml."""
+    with zipfile.ZipFile(fmu) as archive:
+        entries = {info: archive.read(info.filename) for info in archive.infolist()}
+    md_info = next(info for info in entries if info.filename == "modelDescription.xml")
+    root = ET.fromstring(entries[md_info])
+    if definitions:
+        unit_defs = ET.Element("UnitDefinitions")
+        for name, base in definitions.items():
+            unit = ET.SubElement(unit_defs, "Unit", name=name)
+            ET.SubElement(unit, "BaseUnit", base)
+        # the schema's order: CoSimulation, UnitDefinitions, TypeDefinitions, LogCategories, ..., ModelVariables
+        after = next(e for e in root if e.tag in ("TypeDefinitions", "LogCategories", "DefaultExperiment",
+                                                  "ModelVariables"))
+        root.insert(list(root).index(after), unit_defs)
+    for var in root.iter("ScalarVariable"):
+        kind = var[0]
+        if kind.tag in ("Integer", "Boolean", "String") and var.get("causality") == "output":
+            var.set("variability", "discrete")
+        if var.get("name") in units:
+            unit, low, high = units[var.get("name")]
+            kind.set("unit", unit)
+            if low is not None:
+                kind.set("min", low)
+            if high is not None:
+                kind.set("max", high)
+    entries[md_info] = ET.tostring(root, encoding="utf-8", xml_declaration=True)
+    tmp = fmu.with_suffix(".tmp")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as archive:
+        for info, data in entries.items():
+            archive.writestr(info, data)
+    tmp.replace(fmu)
