@@ -127,3 +127,84 @@ def _describe(fmu: Path, units: dict[str, tuple[str, str | None, str | None]],
         for info, data in entries.items():
             archive.writestr(info, data)
     tmp.replace(fmu)
+
+
+# -- FMI 3.0, from C sources: model exchange and co-simulation ---------------------------------------------------
+
+SOURCES = Path(__file__).resolve().parent / "fmu_sources"
+LAG3_TOKEN = "{5e1c2a7e-4f0b-4c8e-9d6a-0a1b2c3d4e5f}"
+LAG3_DESCRIPTION = f"""<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="3.0" modelName="Lag3" instantiationToken="{LAG3_TOKEN}"
+    description="A first-order lag: tau dy/dt = k u - y, y(0) = y0 (k: gain, doubled in mode doubled)">
+  <ModelExchange modelIdentifier="Lag3" needsCompletedIntegratorStep="false"/>
+  <CoSimulation modelIdentifier="Lag3" canHandleVariableCommunicationStepSize="true"/>
+  <UnitDefinitions>
+    <Unit name="m"><BaseUnit m="1"/></Unit>
+    <Unit name="s"><BaseUnit s="1"/></Unit>
+    <Unit name="m/s"><BaseUnit m="1" s="-1"/></Unit>
+  </UnitDefinitions>
+  <TypeDefinitions>
+    <EnumerationType name="Mode">
+      <Item name="normal" value="1"/>
+      <Item name="doubled" value="2"/>
+    </EnumerationType>
+  </TypeDefinitions>
+  <LogCategories>
+    <Category name="logStatusError"/>
+  </LogCategories>
+  <DefaultExperiment startTime="0" stopTime="3" stepSize="0.01"/>
+  <ModelVariables>
+    <Float64 name="time" valueReference="0" causality="independent" variability="continuous"/>
+    <Float64 name="tau" valueReference="1" causality="parameter" variability="fixed" unit="s" start="2" min="0.001"/>
+    <Float64 name="gain" valueReference="2" causality="parameter" variability="fixed" start="1.5"/>
+    <Float64 name="y0" valueReference="3" causality="parameter" variability="fixed" unit="m" start="0"/>
+    <Float64 name="u" valueReference="4" causality="input" unit="m" start="0"/>
+    <Float64 name="y" valueReference="5" causality="output" unit="m" initial="calculated"/>
+    <Float64 name="der(y)" valueReference="6" causality="local" unit="m/s" derivative="5" initial="calculated"/>
+    <Enumeration name="mode" valueReference="7" declaredType="Mode" causality="parameter" variability="fixed"
+        start="1"/>
+  </ModelVariables>
+  <ModelStructure>
+    <Output valueReference="5"/>
+    <ContinuousStateDerivative valueReference="6"/>
+    <InitialUnknown valueReference="5"/>
+    <InitialUnknown valueReference="6"/>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+LAG3_BUILD = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiBuildDescription fmiVersion="3.0">
+  <BuildConfiguration modelIdentifier="Lag3">
+    <SourceFileSet language="C99">
+      <SourceFile name="lag3.c"/>
+      <SourceFile name="unsupported.c"/>
+      <PreprocessorDefinition name="INSTANTIATION_TOKEN" value="&quot;{token}&quot;"/>
+    </SourceFileSet>
+  </BuildConfiguration>
+</fmiBuildDescription>
+"""
+
+
+def build_lag3(dest: Path) -> Path:
+    """Build Lag3.fmu (FMI 3.0, model exchange and co-simulation) into ``dest`` from the C sources of
+    ``fmu_sources/``, compiled by fmpy's own tooling (``fmpy.build``: CMake and the C compiler); its path."""
+    from fmpy.build import build_platform_binary
+
+    root = dest / "Lag3"
+    (root / "sources").mkdir(parents=True, exist_ok=True)
+    (root / "modelDescription.xml").write_text(LAG3_DESCRIPTION)
+    (root / "sources" / "buildDescription.xml").write_text(LAG3_BUILD.format(token=LAG3_TOKEN))
+    for name in ("lag3.c", "unsupported.c"):
+        (root / "sources" / name).write_text((SOURCES / name).read_text())
+    build_platform_binary(root, build_dir=_fresh(dest / "Lag3-build"))
+    fmu = dest / "Lag3.fmu"
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as archive:
+        for path in sorted(root.rglob("*")):
+            if path.is_file():
+                archive.write(path, path.relative_to(root).as_posix())
+    return fmu
+
+
+def _fresh(path: Path) -> Path:
+    path.mkdir(parents=True, exist_ok=True)
+    return path
