@@ -251,13 +251,13 @@ class FmuModel(Model):
             end = reached[-1] if reached else self.start_time
             if not steady and end < self.stop_time - 1e-9 * max(1.0, abs(self.stop_time)):
                 # a step the FMU discarded, or its request to terminate: fmpy stops there without raising
-                message = self._failure(f"the FMU stopped the simulation at t={end:g} s, before stop_time "
-                                        f"{self.stop_time:g} s", None)
+                message = self._failure(f"the simulation stopped at t={end:g} s, before stop_time {self.stop_time:g} s "
+                                        "(the FMU discarded a step or asked to terminate)", None)
                 self._recycle()
                 raise AnalysisError(self.name, message)
             self._recycle()
         if self.steady_tolerance is not None and not steady:
-            raise AnalysisError(self.name, f"{self._who_fmu}: no steady state by stop_time {self.stop_time:g} s "
+            raise AnalysisError(self.name, f"FMU {self._who_fmu}: no steady state by stop_time {self.stop_time:g} s "
                                            f"(steady_state.tolerance {self.steady_tolerance:g}); raise stop_time")
         return {v.name: v.from_fmi(values[v.name]) for v in self._outputs}
 
@@ -271,7 +271,7 @@ class FmuModel(Model):
     def _failure(self, what: str, exc: Exception | None) -> str:
         lines = list(self._log)
         log = ("; the FMU's log: " + " | ".join(lines)) if lines else "; the FMU logged nothing"
-        return f"{self._who_fmu}: {what}{f': {exc}' if exc is not None else ''}{log}"
+        return f"FMU {self._who_fmu}: {what}{f': {exc}' if exc is not None else ''}{log}"
 
     def _read(self, fmu: Any, wanted: list[Variable]) -> dict[str, Any]:
         """The current values of ``wanted``, by Loom name, through the instance's typed getters."""

@@ -90,7 +90,8 @@ def test_a_failed_simulation_fails_the_propagation_by_name_with_the_fmus_log(up,
     proc = run.loom("set", "stroke.setpoint=1500000")  # 1500 m: within u's bounds, beyond what the FMU takes
     assert proc.returncode == 1 and "Traceback" not in proc.stderr
     line = proc.stderr.strip()
-    assert line.startswith("loom set: plant: Lag.fmu: the FMU stopped the simulation at t=0 s, before stop_time 3 s")
+    assert line.startswith("loom set: plant: FMU Lag.fmu: the simulation stopped at t=0 s, before stop_time 3 s "
+                           "(the FMU discarded a step or asked to terminate)")
     assert "the FMU's log: [error] logStatusError: u = 1500 m is beyond the actuator's range of 1000 m" in line
     assert run.loom("get", "--json", check=True).stdout == before  # nothing committed
     # and the same instance simulates again afterwards
