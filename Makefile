@@ -18,7 +18,7 @@ PODMAN_COMPOSE_VERSION := 1.6.0
 NODE_HOST := tests/integration/hosts/node
 export PATH := $(CURDIR)/$(BIN):$(TOOLS):$(PATH)
 
-.PHONY: setup proto tools helm-tools test-helm mbpoll netns-tools node-hosts lint contract-release test test-unit \
+.PHONY: setup proto tools helm-tools test-helm mbpoll netns-tools node-hosts fmu-tools lint contract-release test test-unit \
   test-integration test-deploy deploy-tools demo bench dist clean
 
 setup: $(VENV)/.installed proto
@@ -46,6 +46,12 @@ netns-tools:
 	@{ command -v ip && command -v ss && command -v nft; } >/dev/null || { apt-get update -qq && \
 	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq iproute2 nftables; } \
 	  || echo "make: could not install iproute2 and nftables (needs root and Debian's packages); the namespace tests will be skipped"
+# The compilers with which the FMU tests build their FMI 3.0 FMU from C sources (fmpy.build runs CMake, from PyPI,
+# whose default project languages are C and C++).
+fmu-tools:
+	@{ command -v cc && command -v c++; } >/dev/null || { apt-get update -qq && \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq gcc g++ libc6-dev; } \
+	  || echo "make: could not install gcc (needs root and Debian's packages); the FMI 3.0 FMU tests will be skipped"
 $(TOOLS)/buf:
 	GOBIN=$(TOOLS) GOFLAGS=-mod=mod go install github.com/bufbuild/buf/cmd/buf@$(BUF_VERSION)
 $(TOOLS)/grpcurl:
@@ -95,13 +101,13 @@ lint: setup tools $(GOOGLE_RPC)/status.proto
 contract-release: tools $(GOOGLE_RPC)/status.proto
 	$(TOOLS)/buf build --exclude-source-info -o $(RELEASED)
 
-test: setup lint node-hosts
+test: setup lint node-hosts fmu-tools
 	$(BIN)/python -m pytest
 
 test-unit: setup
 	$(BIN)/python -m pytest tests/unit
 
-test-integration: setup tools node-hosts
+test-integration: setup tools node-hosts fmu-tools
 	$(BIN)/python -m pytest tests/integration
 
 # The containers of deploy/: podman, runc and mmdebstrap from Debian's packages (as root), podman-compose from PyPI

@@ -13,6 +13,7 @@ that pint has no equivalent for).
 from __future__ import annotations
 
 import math
+import shutil
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
@@ -187,8 +188,15 @@ LAG3_BUILD = """<?xml version="1.0" encoding="UTF-8"?>
 
 def build_lag3(dest: Path) -> Path:
     """Build Lag3.fmu (FMI 3.0, model exchange and co-simulation) into ``dest`` from the C sources of
-    ``fmu_sources/``, compiled by fmpy's own tooling (``fmpy.build``: CMake and the C compiler); its path."""
+    ``fmu_sources/``, compiled by fmpy's own tooling (``fmpy.build``: CMake and the C compiler); its path.
+
+    Skips the calling test without C and C++ compilers (``make fmu-tools`` installs gcc and g++)."""
     from fmpy.build import build_platform_binary
+
+    if shutil.which("cc") is None or shutil.which("c++") is None:
+        import pytest
+
+        pytest.skip("no C and C++ compilers to build the FMI 3.0 FMU with CMake (make fmu-tools)")
 
     root = dest / "Lag3"
     (root / "sources").mkdir(parents=True, exist_ok=True)

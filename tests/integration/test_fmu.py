@@ -26,9 +26,13 @@ STOP, STEP = 3.0, 0.01
 
 
 @pytest.fixture(scope="module")
-def fmus(tmp_path_factory) -> dict[str, Path]:
-    where = tmp_path_factory.mktemp("fmus")
-    return {"lag": build_lag(where / "fmi2"), "lag3": build_lag3(where / "fmi3")}
+def lag(tmp_path_factory) -> Path:
+    return build_lag(tmp_path_factory.mktemp("fmi2"))
+
+
+@pytest.fixture(scope="module")
+def lag3(tmp_path_factory) -> Path:
+    return build_lag3(tmp_path_factory.mktemp("fmi3"))
 
 
 def project(folder: Path, models: str, connections: str = "  - plant.u <- stroke.position\n") -> Path:
@@ -50,8 +54,7 @@ def get(run, *paths: str) -> dict:
     return {path: entry["value"] for path, entry in values.items()}
 
 
-def test_an_fmi2_cosimulation_fmu_is_a_model_with_a_unit_conversion_on_its_connection(up, tmp_path, fmus):
-    lag = fmus["lag"]
+def test_an_fmi2_cosimulation_fmu_is_a_model_with_a_unit_conversion_on_its_connection(up, tmp_path, lag):
     run = up(project(tmp_path / "p", f"  plant:\n    fmu: {lag}\n    options: {{stop_time: 3 s, step_size: 10 ms}}\n"))
 
     described = json.loads(run.loom("describe", "plant", "--json", check=True).stdout)
@@ -83,8 +86,8 @@ def test_an_fmi2_cosimulation_fmu_is_a_model_with_a_unit_conversion_on_its_conne
     assert get(run, "plant.y")["plant.y"] == pytest.approx(0.2, rel=1e-15)
 
 
-def test_a_failed_simulation_fails_the_propagation_by_name_with_the_fmus_log(up, tmp_path, fmus):
-    run = up(project(tmp_path / "p", f"  plant:\n    fmu: {fmus['lag']}\n    options: {{stop_time: 3 s, step_size: 10 ms}}\n"))
+def test_a_failed_simulation_fails_the_propagation_by_name_with_the_fmus_log(up, tmp_path, lag):
+    run = up(project(tmp_path / "p", f"  plant:\n    fmu: {lag}\n    options: {{stop_time: 3 s, step_size: 10 ms}}\n"))
     run.loom("set", "stroke.setpoint=1500", check=True)
     before = run.loom("get", "--json", check=True).stdout
     proc = run.loom("set", "stroke.setpoint=1500000")  # 1500 m: within u's bounds, beyond what the FMU takes
@@ -97,11 +100,10 @@ def test_a_failed_simulation_fails_the_propagation_by_name_with_the_fmus_log(up,
     # and the same instance simulates again afterwards
     run.loom("set", "stroke.setpoint=-700", check=True)
     got = get(run, "plant.u", "plant.y")
-    assert got["plant.y"] == fmpy_direct(fmus["lag"], u=got["plant.u"])["y"]
+    assert got["plant.y"] == fmpy_direct(lag, u=got["plant.u"])["y"]
 
 
-def test_an_fmi3_fmu_by_model_exchange_and_by_cosimulation(up, tmp_path, fmus):
-    lag3 = fmus["lag3"]
+def test_an_fmi3_fmu_by_model_exchange_and_by_cosimulation(up, tmp_path, lag3):
     models = (f"  plant:\n    fmu: {lag3}\n    options: {{interface: model-exchange, step_size: 0.01}}\n"
               f"  twin:\n    fmu: {lag3}\n    options: {{interface: co-simulation, step_size: 0.01}}\n")
     run = up(project(tmp_path / "p", models, "  - plant.u <- stroke.position\n  - twin.u = stroke.position\n"))
@@ -160,17 +162,17 @@ def test_a_unit_without_a_pint_equivalent_is_refused_naming_the_variable(tmp_pat
             in proc.stderr), proc.stderr
 
 
-def test_bad_options_are_refused_naming_them(tmp_path, fmus):
+def test_bad_options_are_refused_naming_them(tmp_path, lag):
     # the model host's own check (every option's is in test_fmu_model.py), through `loom up`
-    path = project(tmp_path / "p", f"  plant: {{fmu: {fmus['lag']}, options: {{stop_time: 3 s, wobble: 1}}}}\n")
+    path = project(tmp_path / "p", f"  plant: {{fmu: {lag}, options: {{stop_time: 3 s, wobble: 1}}}}\n")
     proc = loom(tmp_path / ".loom", "up", str(path))
     assert proc.returncode == 1 and "plant exited with code 2 while starting" in proc.stderr
     assert "Lag.fmu: unknown option wobble (an FMU model takes start_time, stop_time," in proc.stderr, proc.stderr
     # the project file's own
-    path = project(tmp_path / "p", f"  plant: {{fmu: {fmus['lag']}, options: {{fmu: other.fmu}}}}\n")
+    path = project(tmp_path / "p", f"  plant: {{fmu: {lag}, options: {{fmu: other.fmu}}}}\n")
     proc = loom(tmp_path / ".loom", "up", str(path))
     assert "project.yaml:4: models.plant.options: fmu is the entry's own key, not an option" in proc.stderr
-    path = project(tmp_path / "p", f"  plant: {{fmu: {fmus['lag']}, run: a.b:C}}\n")
+    path = project(tmp_path / "p", f"  plant: {{fmu: {lag}, run: a.b:C}}\n")
     assert "models.plant: has fmu and run; give one" in loom(tmp_path / ".loom", "up", str(path)).stderr
 
 
