@@ -69,7 +69,9 @@ MAX_MODEL_TIMEOUT = 86_400.0
 DEFAULT_STATE_DIR = ".loom/state"
 
 _TOP_KEYS = ("name", "models", "connections", "solver", "security")
-_MODEL_KEYS = ("run", "address", "options", "replicas", "fmu")
+_MODEL_KEYS = ("run", "address", "options", "replicas")
+#: The keys of a model entry ``fmu: path/to/model.fmu`` (in place of run or address).
+_FMU_KEYS = ("fmu", "options", "replicas")
 #: The class that hosts a model entry ``fmu: path/to/model.fmu`` (adapters/fmu; the FMU's path is its option ``fmu``).
 FMU_RUN = "loom.adapters.fmu:FmuModel"
 #: An address with this prefix is resolved by gRPC and balanced over every address the name has (round_robin).
@@ -222,13 +224,12 @@ class _Loader(YamlReader):
             where = f"models.{name}"
             if not isinstance(value, yaml.MappingNode):
                 raise self.error(value, f"{where}: expected a mapping with run or address, got {self.describe(value)}")
-            fields = self.mapping(value, where, _MODEL_KEYS)
-            if "fmu" in fields:  # an FMU: hosted as FMU_RUN, the file checked here (adapters/fmu reads it)
-                if "run" in fields or "address" in fields:
-                    raise self.error(key, f"{where}: has fmu and {'run' if 'run' in fields else 'address'}; give one")
-            elif ("run" in fields) == ("address" in fields):
+            # an FMU: hosted as FMU_RUN, the file checked here (adapters/fmu reads it when its host starts)
+            is_fmu = any(isinstance(k, yaml.ScalarNode) and k.value == "fmu" for k, _ in value.value)
+            fields = self.mapping(value, where, _FMU_KEYS if is_fmu else _MODEL_KEYS)
+            if not is_fmu and ("run" in fields) == ("address" in fields):
                 what = "has both run and address; give one" if "run" in fields else \
-                    "needs run (package.module:Class), address (host:port) or fmu (path/to/model.fmu)"
+                    "needs run (package.module:Class) or address (host:port)"
                 raise self.error(key, f"{where}: {what}")
             run = address = fmu = None
             if "fmu" in fields:

@@ -173,7 +173,8 @@ def test_bad_options_are_refused_naming_them(tmp_path, lag):
     proc = loom(tmp_path / ".loom", "up", str(path))
     assert "project.yaml:4: models.plant.options: fmu is the entry's own key, not an option" in proc.stderr
     path = project(tmp_path / "p", f"  plant: {{fmu: {lag}, run: a.b:C}}\n")
-    assert "models.plant: has fmu and run; give one" in loom(tmp_path / ".loom", "up", str(path)).stderr
+    assert "models.plant: unknown key run; expected fmu, options, replicas" in \
+        loom(tmp_path / ".loom", "up", str(path)).stderr
 
 
 def test_math_of_the_closed_form_is_that_of_the_lag():
