@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 import zipfile
 from pathlib import Path
 
@@ -104,8 +105,11 @@ def test_a_failed_simulation_fails_the_propagation_by_name_with_the_fmus_log(up,
 
 
 def test_an_fmi3_fmu_by_model_exchange_and_by_cosimulation(up, tmp_path, lag3):
-    models = (f"  plant:\n    fmu: {lag3}\n    options: {{interface: model-exchange, step_size: 0.01}}\n"
-              f"  twin:\n    fmu: {lag3}\n    options: {{interface: co-simulation, step_size: 0.01}}\n")
+    # the path relative to the project file (`loom up` runs from another folder)
+    (tmp_path / "p" / "models").mkdir(parents=True)
+    shutil.copy(lag3, tmp_path / "p" / "models" / "Lag3.fmu")
+    models = ("  plant:\n    fmu: models/Lag3.fmu\n    options: {interface: model-exchange, step_size: 0.01}\n"
+              "  twin:\n    fmu: models/Lag3.fmu\n    options: {interface: co-simulation, step_size: 0.01}\n")
     run = up(project(tmp_path / "p", models, "  - plant.u <- stroke.position\n  - twin.u = stroke.position\n"))
     described = json.loads(run.loom("describe", "plant", "--json", check=True).stdout)
     params = {p["name"]: p for p in described["interface"]["parameters"]}
