@@ -216,3 +216,74 @@ def build_lag3(dest: Path) -> Path:
 def _fresh(path: Path) -> Path:
     path.mkdir(parents=True, exist_ok=True)
     return path
+
+
+# -- FMI 2.0 model exchange, from C sources ------------------------------------------------------------------------
+
+LAG2_GUID = "{8d3b6f0e-2c41-4a7e-b5d9-1f2e3a4b5c6d}"
+LAG2_DESCRIPTION = f"""<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="Lag2" guid="{LAG2_GUID}" numberOfEventIndicators="0"
+    description="A first-order lag: tau dy/dt = k u - y, y(0) = y0 (k: gain, doubled in mode doubled)">
+  <ModelExchange modelIdentifier="Lag2">
+    <SourceFiles><File name="lag2.c"/><File name="unsupported2.c"/></SourceFiles>
+  </ModelExchange>
+  <UnitDefinitions>
+    <Unit name="m"><BaseUnit m="1"/></Unit>
+    <Unit name="mm"><BaseUnit m="1" factor="0.001"/></Unit>
+    <Unit name="s"><BaseUnit s="1"/></Unit>
+    <Unit name="m/s"><BaseUnit m="1" s="-1"/></Unit>
+  </UnitDefinitions>
+  <TypeDefinitions>
+    <SimpleType name="Mode">
+      <Enumeration><Item name="normal" value="1"/><Item name="doubled" value="2"/></Enumeration>
+    </SimpleType>
+  </TypeDefinitions>
+  <LogCategories><Category name="logStatusError"/></LogCategories>
+  <DefaultExperiment startTime="0" stopTime="3" stepSize="0.01"/>
+  <ModelVariables>
+    <ScalarVariable name="tau" valueReference="0" causality="parameter" variability="fixed">
+      <Real unit="s" start="2" min="0.001"/></ScalarVariable>
+    <ScalarVariable name="gain" valueReference="1" causality="parameter" variability="fixed">
+      <Real start="1.5"/></ScalarVariable>
+    <ScalarVariable name="y0" valueReference="2" causality="parameter" variability="fixed">
+      <Real unit="m" start="0"/></ScalarVariable>
+    <ScalarVariable name="u" valueReference="3" causality="input"><Real unit="m" start="0"/></ScalarVariable>
+    <ScalarVariable name="y" valueReference="4" causality="output" initial="calculated"><Real unit="m"/>
+      </ScalarVariable>
+    <ScalarVariable name="der(y)" valueReference="5" causality="local" initial="calculated">
+      <Real unit="m/s" derivative="5"/></ScalarVariable>
+    <ScalarVariable name="y_mm" valueReference="6" causality="output" initial="calculated"><Real unit="mm"/>
+      </ScalarVariable>
+    <ScalarVariable name="mode" valueReference="7" causality="parameter" variability="fixed">
+      <Enumeration declaredType="Mode" start="1"/></ScalarVariable>
+  </ModelVariables>
+  <ModelStructure>
+    <Outputs><Unknown index="5"/><Unknown index="7"/></Outputs>
+    <Derivatives><Unknown index="6"/></Derivatives>
+    <InitialUnknowns><Unknown index="5"/><Unknown index="6"/><Unknown index="7"/></InitialUnknowns>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+
+
+def build_lag2(dest: Path) -> Path:
+    """Build Lag2.fmu (FMI 2.0 model exchange) into ``dest`` from ``fmu_sources/lag2.c``, like :func:`build_lag3`."""
+    from fmpy.build import build_platform_binary
+
+    if shutil.which("cc") is None or shutil.which("c++") is None:
+        import pytest
+
+        pytest.skip("no C and C++ compilers to build the FMI 2.0 FMU with CMake (make fmu-tools)")
+    root = dest / "Lag2"
+    (root / "sources").mkdir(parents=True, exist_ok=True)
+    (root / "modelDescription.xml").write_text(LAG2_DESCRIPTION)
+    (root / "sources" / "guid.h").write_text(f'#define GUID "{LAG2_GUID}"\n')
+    for name in ("lag2.c", "unsupported2.c"):
+        (root / "sources" / name).write_text((SOURCES / name).read_text())
+    build_platform_binary(root, build_dir=_fresh(dest / "Lag2-build"))
+    fmu = dest / "Lag2.fmu"
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as archive:
+        for path in sorted(root.rglob("*")):
+            if path.is_file():
+                archive.write(path, path.relative_to(root).as_posix())
+    return fmu

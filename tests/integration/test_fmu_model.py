@@ -17,7 +17,7 @@ from loom._exceptions import DeclarationError
 from loom.adapters.fmu import FmuModel, pint_unit
 from loom.units import conversion
 
-from .fmus import build_lag, build_lag3, lag_closed_form
+from .fmus import build_lag, build_lag2, build_lag3, lag_closed_form
 
 LAG_INPUTS = {"tau": 2.0, "gain": 1.5, "y0": 0.0, "frozen": False, "tag": "lag", "u": 1.5}
 LAG3_INPUTS = {"tau": 2.0, "gain": 1.5, "y0": 0.0, "u": 1.5, "mode": "normal"}
@@ -120,6 +120,19 @@ def test_fmi3_enumerations_are_choices_and_a_failure_carries_the_fmus_log(lag3):
         "Lag3: FMU Lag3.fmu: the simulation failed at t=0 s: fmi3ExitInitializationMode failed with status 3 (error).; "
         "the FMU's log: [error] logStatusError: u = -1200 m is beyond the actuator's range of 1000 m")
     assert model.evaluate({**LAG3_INPUTS, "mode": "doubled"})["y"] == doubled  # a fresh start after the failure
+
+
+def test_an_fmi2_model_exchange_fmu_with_a_scaled_unit_and_an_enumeration(tmp_path):
+    lag2 = build_lag2(tmp_path)
+    model = FmuModel(fmu=str(lag2))  # model exchange, the only interface it has; 0 to 3 s from its experiment
+    assert model.fmi_type == "ModelExchange"
+    spec = {p.name: p for p in model.interface.parameters}
+    assert (spec["y_mm"].unit, spec["y"].unit, spec["mode"].choices) == ("mm", "m", ("normal", "doubled"))
+    out = model.evaluate({"tau": 2.0, "gain": 1.5, "y0": 0.1, "u": 1.5, "mode": "doubled"})
+    direct = fmpy.simulate_fmu(str(lag2), start_values={"u": 1.5, "y0": 0.1, "mode": 2}, output_interval=0.01)
+    assert out["y"] == direct["y"][-1] and out["y_mm"] == direct["y_mm"][-1]
+    assert out["y"] == pytest.approx(lag_closed_form(1.5, gain=3.0, y0=0.1, t=3.0), rel=1e-5)  # CVode at 1e-5
+    assert out["y_mm"] == pytest.approx(1000 * out["y"], rel=1e-15)
 
 
 # -- the unit map (adapters/fmu/description.py), on FMI unit definitions --------------------------------------------
