@@ -30,6 +30,7 @@ import collections
 import math
 import shutil
 import threading
+import weakref
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -145,6 +146,8 @@ class FmuModel(Model):
         self._lock = threading.Lock()
         self._log: collections.deque[str] = collections.deque(maxlen=LOG_LINES)
         self._unzipdir = fmpy.extract(str(path))
+        # removed when the model is collected or, at the latest, when the process exits
+        weakref.finalize(self, shutil.rmtree, self._unzipdir, ignore_errors=True)
         self._instance = None
 
     # -- options ---------------------------------------------------------------------------------------------------
@@ -203,12 +206,6 @@ class FmuModel(Model):
         with self._lock:
             self._free()
             shutil.rmtree(self._unzipdir, ignore_errors=True)
-
-    def __del__(self) -> None:  # the host exits with its model; tests build many
-        try:
-            shutil.rmtree(self._unzipdir, ignore_errors=True)
-        except Exception:  # noqa: BLE001
-            pass
 
     def evaluate(self, inputs: Mapping[str, Any]) -> dict[str, Any]:
         start_values = {v.fmi_name: v.to_fmi(inputs[v.name]) for v in self._inputs}
