@@ -18,10 +18,10 @@ PODMAN_COMPOSE_VERSION := 1.6.0
 NODE_HOST := tests/integration/hosts/node
 export PATH := $(CURDIR)/$(BIN):$(TOOLS):$(PATH)
 
-.PHONY: setup proto tools helm-tools test-helm mbpoll netns-tools node-hosts lint contract-release test test-unit \
+.PHONY: setup proto philote-proto interop-venv tools helm-tools test-helm mbpoll netns-tools node-hosts lint contract-release test test-unit \
   test-integration test-deploy deploy-tools demo bench dist clean
 
-setup: $(VENV)/.installed proto
+setup: $(VENV)/.installed proto philote-proto
 
 $(VENV)/.installed: requirements.lock pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -35,6 +35,29 @@ $(VENV)/.installed: requirements.lock pyproject.toml
 # The Python code of the contract is generated from proto/ by every build, never edited.
 proto: $(VENV)/.installed
 	$(BIN)/python scripts/gen_proto.py
+
+# Philote's contract (adapters/philote/, docs/interop.md): Python code generated for Loom's grpcio and protobuf
+# from the serialized descriptors in philote-mdo's sdist, downloaded once (pinned by hash) into .tools/philote/.
+PHILOTE_VERSION := 0.8.0
+PHILOTE_SHA256 := 20eedd71c068852a83e426a568591f8c666655173c1fa0325ccc03d2cfaf682d
+PHILOTE_SDIST := .tools/philote/philote_mdo-$(PHILOTE_VERSION).tar.gz
+philote-proto: adapters/philote/disciplines_pb2_grpc.py
+adapters/philote/disciplines_pb2_grpc.py: $(PHILOTE_SDIST) scripts/gen_proto.py $(VENV)/.installed
+	$(BIN)/python scripts/gen_proto.py --philote $(PHILOTE_SDIST)
+$(PHILOTE_SDIST):
+	mkdir -p .tools/philote
+	echo "philote-mdo==$(PHILOTE_VERSION) --hash=sha256:$(PHILOTE_SHA256)" > .tools/philote/sdist.txt
+	$(BIN)/python -m pip download --quiet --disable-pip-version-check --no-deps --no-binary :all: --require-hashes \
+	  -r .tools/philote/sdist.txt -d .tools/philote
+
+# The interop tests' own venv (tests/interop/): OpenMDAO and philote-mdo, exactly as tests/interop/requirements.txt
+# pins them, apart from Loom's (philote-mdo pins grpcio and protobuf below Loom's), so the two meet only on the wire.
+INTEROP_VENV := .venv-interop
+interop-venv: $(INTEROP_VENV)/.installed
+$(INTEROP_VENV)/.installed: tests/interop/requirements.txt
+	$(PYTHON) -m venv $(INTEROP_VENV)
+	$(INTEROP_VENV)/bin/python -m pip install --quiet --disable-pip-version-check --no-deps -r tests/interop/requirements.txt
+	touch $@
 
 # buf lints the contract; grpcurl, grpc-health-probe and mbpoll are the stock tools the tests use;
 # ip, ss (iproute2) and nft (nftables) make the network namespaces of tests/integration/test_network.py.
@@ -95,13 +118,13 @@ lint: setup tools $(GOOGLE_RPC)/status.proto
 contract-release: tools $(GOOGLE_RPC)/status.proto
 	$(TOOLS)/buf build --exclude-source-info -o $(RELEASED)
 
-test: setup lint node-hosts
+test: setup lint node-hosts interop-venv
 	$(BIN)/python -m pytest
 
 test-unit: setup
 	$(BIN)/python -m pytest tests/unit
 
-test-integration: setup tools node-hosts
+test-integration: setup tools node-hosts interop-venv
 	$(BIN)/python -m pytest tests/integration
 
 # The containers of deploy/: podman, runc and mmdebstrap from Debian's packages (as root), podman-compose from PyPI
@@ -129,4 +152,4 @@ dist: setup
 
 clean:
 	-$(BIN)/loom down
-	rm -rf $(VENV) .tools .loom out loom/v1 loom/evolution $(NODE_HOST)/node_modules
+	rm -rf $(VENV) $(INTEROP_VENV) .tools .loom out loom/v1 loom/evolution $(NODE_HOST)/node_modules adapters/philote/*_pb2*.py

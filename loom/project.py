@@ -68,7 +68,9 @@ MAX_MODEL_TIMEOUT = 86_400.0
 DEFAULT_STATE_DIR = ".loom/state"
 
 _TOP_KEYS = ("name", "models", "connections", "solver", "security")
-_MODEL_KEYS = ("run", "address", "options", "replicas")
+_MODEL_KEYS = ("run", "address", "options", "replicas", "philote")
+#: The model class that ``philote: host:port`` hosts (adapters/philote; docs/interop.md).
+PHILOTE_RUN = "loom.adapters.philote.model:PhiloteDiscipline"
 #: An address with this prefix is resolved by gRPC and balanced over every address the name has (round_robin).
 DNS_SCHEME = "dns:///"
 #: Most processes `loom up` starts for one model.
@@ -218,6 +220,13 @@ class _Loader(YamlReader):
             if not isinstance(value, yaml.MappingNode):
                 raise self.error(value, f"{where}: expected a mapping with run or address, got {self.describe(value)}")
             fields = self.mapping(value, where, _MODEL_KEYS)
+            philote = None
+            if "philote" in fields:  # a Philote discipline: hosted as a run model of the Philote adapter
+                if "run" in fields or "address" in fields:
+                    raise self.error(key, f"{where}: has philote and {'run' if 'run' in fields else 'address'}; "
+                                          "give one")
+                philote = self.address(fields["philote"][1], f"{where}.philote")
+                fields["run"] = (fields["philote"][0], yaml.ScalarNode("tag:yaml.org,2002:str", PHILOTE_RUN))
             if ("run" in fields) == ("address" in fields):
                 what = "has both run and address; give one" if "run" in fields else \
                     "needs run (package.module:Class) or address (host:port)"
@@ -239,6 +248,8 @@ class _Loader(YamlReader):
                         raise self.error(option_key, f"{where}.options: {option!r} is not a keyword argument name")
                 options = dict(self.value(options_node))
             replicas = 1
+            if philote is not None:
+                options["address"] = philote
             if "replicas" in fields:
                 replicas_key, replicas_node = fields["replicas"]
                 if address is not None:

@@ -46,5 +46,80 @@ def generate(out: Path = ROOT) -> int:
     return 0
 
 
+#: The Philote adapter's wire code: generated from the serialized descriptors in philote-mdo's sdist (its
+#: generated modules), never copied into the tree; `make setup` downloads the sdist (pinned, with its hash)
+#: into .tools/philote/ and runs ``gen_proto.py --philote SDIST``.
+PHILOTE_OUT = ROOT / "adapters" / "philote"
+#: The files of Philote's contract, as the descriptors name them, and the modules they become under loom.adapters.
+PHILOTE_FILES = {"data.proto": "loom/adapters/philote/data.proto",
+                 "disciplines.proto": "loom/adapters/philote/disciplines.proto"}
+
+
+def philote_descriptors(sdist: Path) -> list[bytes]:
+    """The serialized FileDescriptorProtos in the ``*_pb2.py`` of philote-mdo's sdist (read as text, never run)."""
+    import ast
+    import tarfile
+
+    found: dict[str, bytes] = {}
+    with tarfile.open(sdist) as tar:
+        for member in tar.getmembers():
+            if not member.isfile() or not member.name.endswith("_pb2.py") or "/generated/" not in member.name:
+                continue
+            source = tar.extractfile(member).read().decode("utf-8")
+            for node in ast.walk(ast.parse(source)):
+                if isinstance(node, ast.Call) and getattr(node.func, "attr", "") == "AddSerializedFile" \
+                        and node.args and isinstance(node.args[0], ast.Constant):
+                    found[member.name] = node.args[0].value
+    if not found:
+        raise SystemExit(f"gen_proto: no serialized descriptors in {sdist}")
+    return [found[k] for k in sorted(found)]
+
+
+def generate_philote(sdist: Path, out: Path = PHILOTE_OUT) -> int:
+    """``data_pb2.py``, ``disciplines_pb2.py`` and ``disciplines_pb2_grpc.py`` of Philote's contract in ``out``.
+
+    The descriptors are renamed into ``loom/adapters/philote/`` so that the generated imports are this package's;
+    the proto package (``philote``), and so every service and method name on the wire, stays Philote's.
+    """
+    import shutil
+    import tempfile
+
+    from google.protobuf import descriptor_pb2
+    from grpc_tools import protoc
+
+    files = descriptor_pb2.FileDescriptorSet()
+    for blob in philote_descriptors(sdist):
+        fd = descriptor_pb2.FileDescriptorProto.FromString(blob)
+        if fd.name not in PHILOTE_FILES:
+            raise SystemExit(f"gen_proto: unexpected file {fd.name} in {sdist}")
+        fd.name = PHILOTE_FILES[fd.name]
+        deps = [PHILOTE_FILES.get(d, d) for d in fd.dependency]
+        del fd.dependency[:]
+        fd.dependency.extend(deps)
+        files.file.append(fd)
+    names = {fd.name for fd in files.file}
+    if names != set(PHILOTE_FILES.values()):
+        raise SystemExit(f"gen_proto: {sdist} has {sorted(names)}, expected {sorted(PHILOTE_FILES.values())}")
+    from google.protobuf import empty_pb2, struct_pb2  # the well-known files they import, from this protobuf
+
+    for module in (empty_pb2, struct_pb2):
+        known = descriptor_pb2.FileDescriptorProto()
+        module.DESCRIPTOR.CopyToProto(known)
+        files.file.insert(0, known)
+    with tempfile.TemporaryDirectory() as tmp:
+        descriptor_set = Path(tmp) / "philote.pb"
+        descriptor_set.write_bytes(files.SerializeToString())
+        rc = protoc.main(["protoc", f"--descriptor_set_in={descriptor_set}", f"--python_out={tmp}", f"--grpc_python_out={tmp}",
+                          *sorted(names)])
+        if rc != 0:
+            print(f"gen_proto: protoc failed with {rc} on Philote's contract", file=sys.stderr)
+            return rc
+        for path in (Path(tmp) / "loom" / "adapters" / "philote").glob("*_pb2*.py"):
+            shutil.copyfile(path, out / path.name)
+    return 0
+
+
 if __name__ == "__main__":
+    if len(sys.argv) > 2 and sys.argv[1] == "--philote":
+        sys.exit(generate_philote(Path(sys.argv[2]).resolve()))
     sys.exit(generate(Path(sys.argv[1]).resolve() if len(sys.argv) > 1 else ROOT))
