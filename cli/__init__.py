@@ -11,6 +11,7 @@
     loom export [-o FILE]      the journal as a scenario
     loom graph [-o FILE]       a picture of the models and their connections (.png, .svg or .pdf)
     loom modbus serve | poll MAP   the project on Modbus TCP: a server for panels, a poller of devices
+    loom philote serve MODEL | --project   a model, or the running project, as a Philote discipline (OpenMDAO)
     loom evolve ...            interactive evolution of the door's form (see `loom evolve --help`)
 
 Reading commands take ``--json``.  Errors are one line on stderr and exit code 1
@@ -598,6 +599,9 @@ def _parser() -> argparse.ArgumentParser:
     from ._modbus import register as register_modbus
 
     register_modbus(sub)  # loom modbus serve | poll MAP
+    from ._philote import register as register_philote
+
+    register_philote(sub)  # loom philote serve MODEL | --project
     from ._journal import register as register_journal
 
     register_journal(sub)  # loom resolve | journal stats | journal prune
