@@ -53,7 +53,7 @@ DEFAULT_FD_STEP = 1e-6
 FD_FORMS = ("central", "forward")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # hashed by identity: a spec may hold an array default
 class Variable:
     """One Loom parameter as a Philote variable."""
 

@@ -2,7 +2,9 @@
 
     python om_sellar.py mda D1_ADDRESS D2_ADDRESS     the Sellar MDA by NonlinearBlockGS over two remote disciplines
     python om_sellar.py optimize ADDRESS              SLSQP over one remote discipline (z1, z2, x) -> (f, g1, g2)
-    python om_sellar.py partials ADDRESS              OpenMDAO's own check of a remote discipline's partials
+    python om_sellar.py partials ADDRESS VALUES       OpenMDAO's own check of a remote discipline's partials
+    python om_sellar.py evaluate ADDRESS VALUES       one evaluation of a remote discipline at VALUES (JSON)
+    python om_sellar.py units < UNITS.json            OpenMDAO's factor and offset of each unit
 
 Each prints one JSON object on stdout.  Nothing of Loom is imported: the only contact is Philote's wire.
 """
@@ -11,6 +13,7 @@ import json
 import sys
 
 import grpc
+import numpy as np
 import openmdao.api as om
 from philote_mdo.openmdao import RemoteExplicitComponent
 
@@ -52,19 +55,35 @@ def optimize(address: str) -> dict:
             "g1": float(prob.get_val("g1")[0]), "g2": float(prob.get_val("g2")[0])}
 
 
-def partials(address: str) -> dict:
+def partials(address: str, values: str) -> dict:
+    """OpenMDAO's finite differences against the partials the discipline gives, at ``values`` (JSON)."""
     prob = om.Problem()
     prob.model.add_subsystem("c", RemoteExplicitComponent(channel=grpc.insecure_channel(address)), promotes=["*"])
-    prob.setup(force_alloc_complex=False)
-    for name, meta in prob.model.c._var_rel2meta.items():
-        if meta.get("shape") is not None and name in prob.model.c._var_rel_names["input"]:
-            prob.set_val(name, 0.5 + 0.25 * len(name))
+    prob.setup()
+    for name, value in json.loads(values).items():
+        prob.set_val(name, value)
     prob.run_model()
     data = prob.check_partials(out_stream=None, method="fd", step=1e-7, form="central")
-    out = {}
+    out = {"outputs": _outputs(prob)}
     for (of, wrt), d in data["c"].items():
-        out[f"{of},{wrt}"] = {"given": d["J_fwd"].tolist(), "fd": d["J_fd"].tolist()}
+        out[f"{of},{wrt}"] = {"given": np.asarray(d["J_fwd"]).tolist(), "fd": np.asarray(d["J_fd"]).tolist()}
     return out
+
+
+def evaluate(address: str, values: str) -> dict:
+    """The discipline's outputs at ``values`` (JSON; inputs not given are OpenMDAO's default, 1)."""
+    prob = om.Problem()
+    prob.model.add_subsystem("c", RemoteExplicitComponent(channel=grpc.insecure_channel(address)), promotes=["*"])
+    prob.setup()
+    for name, value in json.loads(values).items():
+        prob.set_val(name, value)
+    prob.run_model()
+    return _outputs(prob)
+
+
+def _outputs(prob: om.Problem) -> dict:
+    return {meta["prom_name"]: np.asarray(meta["val"]).tolist()
+            for _, meta in prob.model.list_outputs(out_stream=None, prom_name=True)}
 
 
 def units(pairs: list) -> dict:
@@ -84,5 +103,5 @@ if __name__ == "__main__":
     if command == "units":
         result = units(json.loads(sys.stdin.read()))
     else:
-        result = {"mda": mda, "optimize": optimize, "partials": partials}[command](*rest)
+        result = {"mda": mda, "optimize": optimize, "partials": partials, "evaluate": evaluate}[command](*rest)
     print(json.dumps(result))
