@@ -6,9 +6,9 @@ differently (pint ``inch``/``in``, OpenMDAO ``inch``; pint ``lb``, OpenMDAO
 ``lbm``), so each unit is mapped by name through :data:`TABLE`, one entry per unit,
 and composed with the powers of the unit: ``kg * m / s ** 2`` becomes
 ``kg*m/s**2``.  A unit with no entry — a currency, a unit OpenMDAO does not know —
-is a :class:`UnitMappingError` naming it; an offset unit (``degC``, ``degF``) maps
-only on its own, since a product of offset units means different things to the two
-libraries.  Every entry is checked against OpenMDAO's own conversion factors by
+is a :class:`UnitMappingError` naming it.  An offset unit (``degC``, ``degF``) maps
+only on its own: in a product pint reads it as a difference (``delta_degree_Celsius``),
+which has no entry.  Every entry is checked against OpenMDAO's own conversion factors by
 tests/interop/test_philote_interop.py (in OpenMDAO's venv).
 """
 
@@ -23,7 +23,7 @@ from loom.units import UnitError, check_unit, parse_unit
 TABLE: dict[str, str] = {
     # length
     "meter": "m", "millimeter": "mm", "centimeter": "cm", "kilometer": "km", "micrometer": "um",
-    "nanometer": "nm", "inch": "inch", "foot": "ft", "yard": "yd", "mile": "mi", "nautical_mile": "nmi",
+    "nanometer": "nm", "inch": "inch", "foot": "ft", "mile": "mi", "nautical_mile": "nmi",
     # mass
     "kilogram": "kg", "gram": "g", "milligram": "mg", "pound": "lbm", "slug": "slug", "metric_ton": "t",
     # time
@@ -46,7 +46,6 @@ TABLE: dict[str, str] = {
 }
 #: OpenMDAO's unit name -> pint's, for units coming from a Philote discipline (with OpenMDAO's ``K`` too).
 REVERSE: dict[str, str] = {om: pint for pint, om in TABLE.items() if re.fullmatch(r"\w+", om)} | {"K": "kelvin"}
-_OFFSET = {"degree_Celsius", "degree_Fahrenheit"}
 _NAME = re.compile(r"[A-Za-z_]\w*")
 #: OpenMDAO's grammar, as far as the bridge reads it: names, numbers, * / ** and parentheses.
 _OPENMDAO = re.compile(r"^[\w\s*/().+-]*$")
@@ -74,8 +73,6 @@ def to_openmdao(unit: str) -> str | None:
     if missing:
         raise UnitMappingError(f"unit {unit!r}: {', '.join(missing)} has no OpenMDAO equivalent "
                                f"(the units that map are listed in docs/interop.md)")
-    if any(name in _OFFSET for name, _ in factors) and (len(factors) > 1 or factors[0][1] != 1):
-        raise UnitMappingError(f"unit {unit!r}: an offset unit (degC, degF) maps to OpenMDAO only on its own")
 
     def power(name: str, exponent: float) -> str:
         text = TABLE[name]

@@ -127,23 +127,23 @@ def test_a_unit_without_an_openmdao_equivalent_is_refused_naming_the_variable(tm
     assert proc.stdout == ""  # never got ready
 
 
-def test_serve_checks_its_command_line(tmp_path):
-    def serve(*args: str) -> subprocess.CompletedProcess:
-        return subprocess.run(loom_serve(*args), capture_output=True, text=True, env=cli_env(tmp_path / ".loom"),
-                              timeout=120)
+@pytest.mark.parametrize("args, says", [
+    ((), "give a MODEL to serve, or --project"),
+    (("loom.models.sellar:SellarDis1", "--project"), "give a MODEL to serve, or --project"),
+    (("loom.models.sellar:SellarDis1", "--host", "0.0.0.0"), "refusing to serve on 0.0.0.0"),
+    (("loom.models.sellar:SellarDis1", "--options", "[1]"), "--options: a JSON object"),
+    (("loom.models.sellar:SellarDis1", "--options", "{nope"), "--options: not JSON"),
+    (("loom.models.sellar:Nothing",), "module loom.models.sellar has no Nothing"),
+    (("d1",), "give the project file with --file"),
+    (("d9", "--file", str(EXAMPLES / "sellar" / "project.yaml")), "no model d9"),
+    (("loom.models.sellar:SellarDis1", "--inputs", "d1.x"), "--inputs, --outputs and --commit go with --project"),
+    (("--project", "--file", "p.yaml", "--inputs", "a.b", "--outputs", "c.d"), "--file and --options go with a MODEL"),
+])
+def test_serve_checks_its_command_line(capsys, args, says):
+    from loom.cli import main
 
-    for args, says in [
-        ((), "give a MODEL to serve, or --project"),
-        (("loom.models.sellar:SellarDis1", "--project"), "give a MODEL to serve, or --project"),
-        (("loom.models.sellar:SellarDis1", "--host", "0.0.0.0"), "refusing to serve on 0.0.0.0"),
-        (("loom.models.sellar:SellarDis1", "--options", "[1]"), "--options: a JSON object"),
-        (("loom.models.sellar:Nothing",), "module loom.models.sellar has no Nothing"),
-        (("d1",), "give the project file with --file"),
-        (("d9", "--file", str(EXAMPLES / "sellar" / "project.yaml")), "no model d9"),
-        (("loom.models.sellar:SellarDis1", "--inputs", "d1.x"), "--inputs, --outputs and --commit go with --project"),
-    ]:
-        proc = serve(*args)
-        assert proc.returncode == 1 and says in proc.stderr, (args, proc.stderr)
+    assert main(["philote", "serve", *args]) == 1
+    assert says in capsys.readouterr().err
 
 
 def test_a_model_of_a_project_file_is_served_by_its_name(interop_python, spawn):
@@ -268,7 +268,8 @@ def test_every_unit_of_the_table_converts_as_openmdao_converts_it(interop_python
         base = str(registry.Quantity(1.0, pint_name).to_base_units().units)
         conv = conversion(pint_name, base)
         factor, offset = om[om_name]["factor"], om[om_name]["offset"]
-        assert conv.scale == pytest.approx(factor, rel=1e-9), (pint_name, om_name)
+        # OpenMDAO rounds some constants to 9 digits (slug 14.5939029, lbf 4.44822162, hp 745.7)
+        assert conv.scale == pytest.approx(factor, rel=1e-6), (pint_name, om_name)
         assert conv.offset == pytest.approx(offset * factor, abs=1e-9), (pint_name, om_name)
         assert to_openmdao(pint_name) == om_name
         if re.fullmatch(r"\w+", om_name):
