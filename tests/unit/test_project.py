@@ -143,7 +143,7 @@ def test_connections_without_spaces_and_with_comparisons_parse(tmp_path):
     ("name: x\nmodels:\n  form: {}\n", 3, "models.form: needs run (package.module:Class) or address (host:port)"),
     ("name: x\nmodels:\n  form: {run: a.b:C, address: 'h:1'}\n", 3, "models.form: has both run and address; give one"),
     ("name: x\nmodels:\n  form:\n    run: a.b:C\n    opts: {}\n", 5,
-     "models.form: unknown key opts (did you mean options?); expected run, address, options, replicas"),
+     "models.form: unknown key opts (did you mean options?); expected run, address, options, replicas, philote"),
     ("name: x\nmodels:\n  form:\n    run: a.b.C\n", 4, "models.form.run: 'a.b.C' is not of the form package.module:Class"),
     ("name: x\nmodels:\n  form:\n    run: 'a b:C'\n", 4,
      "models.form.run: 'a b:C' is not of the form package.module:Class"),
