@@ -138,6 +138,9 @@ def test_a_unit_without_an_openmdao_equivalent_is_refused_naming_the_variable(tm
     (("d9", "--file", str(EXAMPLES / "sellar" / "project.yaml")), "no model d9"),
     (("loom.models.sellar:SellarDis1", "--inputs", "d1.x"), "--inputs, --outputs and --commit go with --project"),
     (("--project", "--file", "p.yaml", "--inputs", "a.b", "--outputs", "c.d"), "--file and --options go with a MODEL"),
+    (("--project", "--inputs", "a=design.x,a=design.z1", "--outputs", "obj.f"), "--inputs: a named twice"),
+    (("--project", "--inputs", "design.x", "--outputs", ""), "--outputs: name at least one parameter"),
+    (("--project", "--inputs", "1x=design.x", "--outputs", "obj.f"), "'1x' is not a valid Philote variable name"),
 ])
 def test_serve_checks_its_command_line(capsys, args, says):
     from loom.cli import main
@@ -188,18 +191,16 @@ def test_project_serve_commits_when_asked(interop_python, spawn, up):
     assert run.client.head() == head + 1  # the one evaluation, committed
 
 
-def test_project_serve_refuses_paths_that_are_not_free_inputs_or_outputs(up, tmp_path):
+def test_project_serve_refuses_paths_that_are_not_free_inputs_or_outputs(up):
     run = up(EXAMPLES / "sellar" / "project.yaml")
-    for args, says in [
-        (("--inputs", "d1.y2", "--outputs", "obj.f"), "d1.y2: driven by a connection"),
-        (("--inputs", "design.z1", "--outputs", "design.z1"), "design.z1: an input; --outputs takes outputs"),
-        (("--inputs", "obj.f", "--outputs", "obj.g1"), "obj.f: an output; --inputs takes free inputs"),
-        (("--inputs", "design.q", "--outputs", "obj.f"), "design.q: no such parameter"),
-        (("--inputs", "a=design.x,a=design.z1", "--outputs", "obj.f"), "--inputs: a named twice"),
-        (("--inputs", "design.x", "--outputs", ""), "--outputs: name at least one parameter"),
-    ]:
-        proc = run.loom("philote", "serve", "--project", *args)
-        assert proc.returncode == 1 and says in proc.stderr, (args, proc.stderr)
+    proc = run.loom("philote", "serve", "--project", "--inputs", "d1.y2,obj.f,design.q,design.x",
+                    "--outputs", "design.z1,obj.f")
+    assert proc.returncode == 1 and proc.stdout == ""
+    for says in ("cannot serve project sellar as a Philote discipline", "d1.y2: driven by a connection",
+                 "obj.f: an output; --inputs takes free inputs", "design.q: no such parameter in project sellar",
+                 "design.z1: an input; --outputs takes outputs"):
+        assert says in proc.stderr, (says, proc.stderr)
+    assert "design.x:" not in proc.stderr  # a free input: fine
 
 
 # -- §3 and §5: a Philote discipline as a Loom model -------------------------------------------------------------
