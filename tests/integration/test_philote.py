@@ -105,14 +105,16 @@ def test_sellar_disciplines_served_through_philote_solved_by_openmdao_nlbgs(inte
     assert result["iterations"] > 1  # a real coupled iteration, over the wire
 
 
-@pytest.mark.parametrize("model, method", [("ScaledExact", "the model's own"), ("Scaled", "finite differences")])
-def test_partials_of_a_served_model_match_openmdaos_check(interop_python, spawn, tmp_path, model, method):
-    proc, address = spawn(loom_serve(f"philote_models:{model}"))
-    result = openmdao(interop_python, "partials", address, json.dumps({"x": [0.5, 1.5, -2.0], "k": 3.0}))
-    x, k = np.array([0.5, 1.5, -2.0]), 3.0  # mode: OpenMDAO leaves the discrete input unset, so its default, plain
-    assert np.allclose(result["outputs"]["y"], k * x, atol=1e-12)
+@pytest.mark.parametrize("model, mode", [("ScaledExact", None), ("Scaled", None), ("ScaledExact", "doubled")])
+def test_partials_of_a_served_model_match_openmdaos_check(interop_python, spawn, model, mode):
+    _, address = spawn(loom_serve(f"philote_models:{model}"))
+    values = {"x": [0.5, 1.5, -2.0], "k": 3.0, **({"mode": mode} if mode else {})}
+    result = openmdao(interop_python, "partials", address, json.dumps(values))
+    # mode is a discrete input: OpenMDAO leaves it unset (None on the wire: the default, plain) or sends the text
+    x, k, c = np.array(values["x"]), values["k"], 2.0 if mode == "doubled" else 1.0
+    assert np.allclose(result["outputs"]["y"], c * k * x, atol=1e-12)
     assert result["outputs"]["s"] == pytest.approx([x @ x])
-    expected = {"y,x": k * np.eye(3), "y,k": x.reshape(3, 1), "s,x": (2 * x).reshape(1, 3)}
+    expected = {"y,x": c * k * np.eye(3), "y,k": c * x.reshape(3, 1), "s,x": (2 * x).reshape(1, 3)}
     assert set(expected) <= set(result)
     for key, jac in expected.items():
         assert np.allclose(result[key]["given"], jac, atol=1e-6), key  # what Loom's server gives
