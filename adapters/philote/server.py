@@ -305,8 +305,13 @@ class DisciplineServicer(disciplines_pb2_grpc.DisciplineServiceServicer, discipl
     def ComputeFunction(self, request_iterator, context):  # noqa: N802, ANN001
         values = self._call(context, lambda: self._read_inputs(request_iterator))
         outputs = self._call(context, lambda: self.backend.evaluate(values))
+        yield from self._call(context, lambda: list(self._output_messages(outputs)))
+
+    def _output_messages(self, outputs: Mapping[str, Any]) -> Iterable[Any]:
         chunk = self.chunk
         for v in self.backend.outputs:
+            if v.key not in outputs:
+                raise LoomError(f"{self.backend.name}: {v.key} is missing from the evaluation")
             value = outputs[v.key]
             if v.discrete:
                 yield data_pb2.VariableMessage(discrete=data_pb2.DiscreteVariable(
@@ -330,6 +335,9 @@ class DisciplineServicer(disciplines_pb2_grpc.DisciplineServiceServicer, discipl
             context.abort(grpc.StatusCode.INVALID_ARGUMENT, exc.message)
         except LoomError as exc:
             context.abort(grpc.StatusCode.INTERNAL, exc.message)
+        except Exception as exc:  # a bug here or in a model's compute_partials: said, and kept in the log
+            log.exception("unexpected error")
+            context.abort(grpc.StatusCode.INTERNAL, f"unexpected {type(exc).__name__}: {exc}")
 
     def _read_inputs(self, messages: Iterable[Any]) -> dict[str, Any]:
         continuous = Assembler({v.name: v.size for v in self._inputs.values() if not v.discrete}, "input")

@@ -224,3 +224,21 @@ def test_chunks_follow_philotes_inclusive_end():
     messages = list(_wire.chunks("v", data_pb2.kOutput, np.arange(5.0), 2))
     assert [(m.continuous.start, m.continuous.end, list(m.continuous.data)) for m in messages] == [
         (0, 1, [0.0, 1.0]), (2, 3, [2.0, 3.0]), (4, 4, [4.0])]
+
+
+def test_a_failing_model_fails_the_compute_naming_it(serve):
+    from loom import AnalysisError
+
+    class Fussy(Model):
+        def setup(self):
+            self.add_input("x")
+            self.add_output("y")
+
+        def evaluate(self, inputs):
+            raise AnalysisError("Fussy", f"x = {inputs['x']} is not computable")
+
+    channel, _, explicit = _stubs(serve(Fussy()))
+    with channel, pytest.raises(grpc.RpcError) as caught:
+        list(explicit.ComputeFunction(iter([_array("x", 0, 0, [3.0])])))
+    assert caught.value.code() == grpc.StatusCode.INTERNAL
+    assert caught.value.details() == "Fussy: x = 3.0 is not computable"
