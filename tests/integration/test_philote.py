@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import select
 import subprocess
@@ -80,8 +81,12 @@ def loom_serve(*args: str) -> list[str]:
 
 
 def openmdao(python: str, *args: str, stdin: str = "") -> dict:
-    proc = subprocess.run([python, str(INTEROP / "om_sellar.py"), *args], capture_output=True, text=True,
-                          input=stdin, timeout=600)
+    """OpenMDAO's side, in the interop venv; no reports written (OPENMDAO_REPORTS=0), in a folder of its own."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="loom-openmdao-") as folder:
+        proc = subprocess.run([python, str(INTEROP / "om_sellar.py"), *args], capture_output=True, text=True,
+                              input=stdin, timeout=600, cwd=folder, env={**os.environ, "OPENMDAO_REPORTS": "0"})
     assert proc.returncode == 0, proc.stderr
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
