@@ -69,11 +69,13 @@ MAX_MODEL_TIMEOUT = 86_400.0
 DEFAULT_STATE_DIR = ".loom/state"
 
 _TOP_KEYS = ("name", "models", "connections", "solver", "security")
-_MODEL_KEYS = ("run", "address", "options", "replicas")
+_MODEL_KEYS = ("run", "address", "options", "replicas", "philote")
 #: The keys of a model entry ``fmu: path/to/model.fmu`` (in place of run or address).
 _FMU_KEYS = ("fmu", "options", "replicas")
 #: The class that hosts a model entry ``fmu: path/to/model.fmu`` (adapters/fmu; the FMU's path is its option ``fmu``).
 FMU_RUN = "loom.adapters.fmu:FmuModel"
+#: The model class that ``philote: host:port`` hosts (adapters/philote; docs/interop.md).
+PHILOTE_RUN = "loom.adapters.philote.model:PhiloteDiscipline"
 #: An address with this prefix is resolved by gRPC and balanced over every address the name has (round_robin).
 DNS_SCHEME = "dns:///"
 #: Most processes `loom up` starts for one model.
@@ -227,6 +229,13 @@ class _Loader(YamlReader):
             # an FMU: hosted as FMU_RUN, the file checked here (adapters/fmu reads it when its host starts)
             is_fmu = any(isinstance(k, yaml.ScalarNode) and k.value == "fmu" for k, _ in value.value)
             fields = self.mapping(value, where, _FMU_KEYS if is_fmu else _MODEL_KEYS)
+            philote = None
+            if "philote" in fields:  # a Philote discipline: hosted as a run model of the Philote adapter
+                if "run" in fields or "address" in fields:
+                    raise self.error(key, f"{where}: has philote and {'run' if 'run' in fields else 'address'}; "
+                                          "give one")
+                philote = self.address(fields["philote"][1], f"{where}.philote")
+                fields["run"] = (fields["philote"][0], yaml.ScalarNode("tag:yaml.org,2002:str", PHILOTE_RUN))
             if not is_fmu and ("run" in fields) == ("address" in fields):
                 what = "has both run and address; give one" if "run" in fields else \
                     "needs run (package.module:Class) or address (host:port)"
@@ -255,6 +264,8 @@ class _Loader(YamlReader):
             if fmu is not None:
                 options = {"fmu": fmu, **options}
             replicas = 1
+            if philote is not None:
+                options["address"] = philote
             if "replicas" in fields:
                 replicas_key, replicas_node = fields["replicas"]
                 if address is not None:
