@@ -18,7 +18,7 @@ PODMAN_COMPOSE_VERSION := 1.6.0
 NODE_HOST := tests/integration/hosts/node
 export PATH := $(CURDIR)/$(BIN):$(TOOLS):$(PATH)
 
-.PHONY: setup proto tools helm-tools test-helm mbpoll netns-tools node-hosts lint contract-release test test-unit \
+.PHONY: setup proto tools helm-tools test-helm mbpoll netns-tools node-hosts gltf-validator lint contract-release test test-unit \
   test-integration test-deploy deploy-tools demo bench dist clean
 
 setup: $(VENV)/.installed proto
@@ -74,6 +74,13 @@ $(NODE_HOST)/node_modules/.package-lock.json: $(NODE_HOST)/package-lock.json
 	@if command -v npm >/dev/null; then cd $(NODE_HOST) && npm ci --ignore-scripts --no-audit --no-fund; \
 	  else echo "make: npm is not installed, so the Node.js model host has no packages (its tests need them)"; fi
 
+# The Khronos glTF validator (npm gltf-validator) that the tests run on every GLB Loom writes, as its lock pins it.
+GLTF_VALIDATOR := tools/gltf-validator
+gltf-validator: $(GLTF_VALIDATOR)/node_modules/.package-lock.json
+$(GLTF_VALIDATOR)/node_modules/.package-lock.json: $(GLTF_VALIDATOR)/package-lock.json
+	@if command -v npm >/dev/null; then cd $(GLTF_VALIDATOR) && npm ci --ignore-scripts --no-audit --no-fund; \
+	  else echo "make: npm is not installed, so the glTF validator is missing (the GLB tests need it)"; fi
+
 # google/rpc/*.proto for buf, from the pinned googleapis-common-protos (its Python code is what runs).
 GOOGLE_RPC := $(CURDIR)/.tools/proto/google/rpc
 $(GOOGLE_RPC)/status.proto: $(VENV)/.installed
@@ -95,13 +102,13 @@ lint: setup tools $(GOOGLE_RPC)/status.proto
 contract-release: tools $(GOOGLE_RPC)/status.proto
 	$(TOOLS)/buf build --exclude-source-info -o $(RELEASED)
 
-test: setup lint node-hosts
+test: setup lint node-hosts gltf-validator
 	$(BIN)/python -m pytest
 
-test-unit: setup
+test-unit: setup gltf-validator
 	$(BIN)/python -m pytest tests/unit
 
-test-integration: setup tools node-hosts
+test-integration: setup tools node-hosts gltf-validator
 	$(BIN)/python -m pytest tests/integration
 
 # The containers of deploy/: podman, runc and mmdebstrap from Debian's packages (as root), podman-compose from PyPI
@@ -129,4 +136,4 @@ dist: setup
 
 clean:
 	-$(BIN)/loom down
-	rm -rf $(VENV) .tools .loom out loom/v1 loom/evolution $(NODE_HOST)/node_modules
+	rm -rf $(VENV) .tools .loom out loom/v1 loom/evolution $(NODE_HOST)/node_modules $(GLTF_VALIDATOR)/node_modules

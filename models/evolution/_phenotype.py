@@ -2,9 +2,9 @@
 
 The form model (:class:`loom.models.form.DoorForm`) evaluates every variant of a
 generation with one GEMM (``DoorForm.sample_batch``); the meshes are GLB, one per
-variant, built with trimesh's ``process=False``.  The pictures — the contact
-sheet of a generation and the drawing of a session's lineage — import matplotlib
-(Agg) inside the functions.
+variant, written directly (no trimesh) with the form model's glTF conventions.  The
+pictures — the contact sheet of a generation and the drawing of a session's lineage —
+import matplotlib (Agg) inside the functions.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ class FormPhenotype:
 
         self.model = model
         self.form = DoorForm(lattice_shape=tuple(int(n) for n in lattice_shape))
-        self._indices: tuple[Any, bytes, int] | None = None
+        self._indices: tuple[Any, bytes] | None = None
 
     def inputs(self, session: Session, genes: np.ndarray) -> dict[str, Any]:
         """The form model's inputs for a gene vector: the session's starting values with the genes applied."""
@@ -72,9 +72,9 @@ class FormPhenotype:
         faces = self.faces(session)
         key = (faces.shape, faces.ctypes.data)
         if self._indices is None or self._indices[0] != key:
-            self._indices = (key, np.ascontiguousarray(faces, dtype=np.uint32).tobytes(), int(faces.max()))
-        _, indices, top = self._indices
-        return [glb_bytes(s.reshape(-1, 3), indices, top, name=names[k] if k < len(names) else "")
+            self._indices = (key, np.ascontiguousarray(faces, dtype=np.uint32).tobytes())
+        indices = self._indices[1]
+        return [glb_bytes(s.reshape(-1, 3), indices, name=names[k] if k < len(names) else "")
                 for k, s in enumerate(samples)]
 
     def outline(self, session: Session, variant: Variant) -> np.ndarray | None:
@@ -87,38 +87,17 @@ class FormPhenotype:
             return None
 
 
-def glb_bytes(vertices: np.ndarray, indices: bytes, top_index: int, *, name: str = "") -> bytes:
-    """A binary glTF 2.0 of one triangle mesh: ``vertices`` (n, 3) and ``indices`` (uint32 triangles, as bytes).
+def glb_bytes(vertices: np.ndarray, indices: bytes, *, name: str = "") -> bytes:
+    """A binary glTF 2.0 of one variant's mesh: ``vertices`` (n, 3), ``indices`` (uint32 triangles, as bytes).
 
-    The same file trimesh writes for a mesh without normals or materials, in a
-    few microseconds: a JSON chunk (one node, one mesh, two accessors) and a
-    binary chunk (indices, then float32 positions), each padded to 4 bytes.
+    The form model's conventions (``loom.models.form._gltf``, docs/meshes.md): Y-up,
+    metres, per-vertex normals, a double-sided paint material, the scene, node and mesh
+    named ``name`` (the variant id; ``variant`` when none is given).  Written with
+    numpy, no trimesh.
     """
-    import json
-    import struct
+    from loom.models.form._gltf import glb
 
-    pos = np.ascontiguousarray(vertices, dtype=np.float32)
-    pos_bytes = pos.tobytes()
-    n_idx = len(indices) // 4
-    doc = {
-        "asset": {"version": "2.0", "generator": "loom.models.evolution"},
-        "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0, **({"name": name} if name else {})}],
-        "meshes": [{"primitives": [{"attributes": {"POSITION": 1}, "indices": 0, "mode": 4}]}],
-        "buffers": [{"byteLength": len(indices) + len(pos_bytes)}],
-        "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": len(indices), "target": 34963},
-                        {"buffer": 0, "byteOffset": len(indices), "byteLength": len(pos_bytes), "target": 34962}],
-        "accessors": [{"bufferView": 0, "componentType": 5125, "count": n_idx, "type": "SCALAR",
-                       "min": [0], "max": [top_index]},
-                      {"bufferView": 1, "componentType": 5126, "count": len(pos), "type": "VEC3",
-                       "min": pos.min(axis=0).tolist(), "max": pos.max(axis=0).tolist()}],
-    }
-    text = json.dumps(doc, separators=(",", ":")).encode()
-    text += b" " * (-len(text) % 4)
-    binary = indices + pos_bytes
-    binary += b"\0" * (-len(binary) % 4)
-    total = 12 + 8 + len(text) + 8 + len(binary)
-    return b"".join([struct.pack("<4sII", b"glTF", 2, total), struct.pack("<II", len(text), 0x4E4F534A), text,
-                     struct.pack("<II", len(binary), 0x004E4942), binary])
+    return glb(vertices, indices, name=name or "variant")
 
 
 def verdict_label(variant: Variant, spec_verdicts: Sequence[str]) -> str:

@@ -1,4 +1,4 @@
-"""Mesh and CAD export: STL and GLB through trimesh, STEP through OpenCASCADE (OCP).
+"""Mesh and CAD export: STL through trimesh, GLB by :mod:`._gltf`, STEP through OpenCASCADE (OCP).
 
 OCP is imported inside :func:`step_bytes` only, so ``import loom.models.form`` stays
 light (CadQuery's OCP takes about a second to load).
@@ -13,6 +13,7 @@ import numpy as np
 
 from loom.models._step import deterministic_step
 
+from . import _gltf
 from ._bspline import BSplineSurface
 
 
@@ -28,9 +29,9 @@ def stl_bytes(vertices: np.ndarray, faces: np.ndarray) -> bytes:
     return bytes(trimesh_of(vertices, faces).export(file_type="stl"))
 
 
-def glb_bytes(vertices: np.ndarray, faces: np.ndarray) -> bytes:
-    """A binary glTF (GLB) of the triangulated grid."""
-    return bytes(trimesh_of(vertices, faces).export(file_type="glb"))
+def glb_bytes(vertices: np.ndarray, faces: np.ndarray, *, name: str = "door") -> bytes:
+    """A binary glTF (GLB) of the triangulated grid: Y-up, metres, normals, a paint material (docs/meshes.md)."""
+    return _gltf.glb(np.asarray(vertices, dtype=float).reshape(-1, 3), faces, name=name)
 
 
 def step_bytes(surface: BSplineSurface, *, name: str = "door") -> bytes:

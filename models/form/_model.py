@@ -173,7 +173,7 @@ class DoorForm(Model):
             result["control_net"] = control
         samples = m["samples"]
         if "mesh_glb" in want:
-            result["mesh_glb"] = Blob(MEDIA_TYPES["mesh_glb"], glb_bytes(samples, geo.faces))
+            result["mesh_glb"] = Blob(MEDIA_TYPES["mesh_glb"], glb_bytes(samples, geo.faces, name=shape))
         if "mesh_stl" in want:
             result["mesh_stl"] = Blob(MEDIA_TYPES["mesh_stl"], stl_bytes(samples, geo.faces))
         if "surface_step" in want:

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ._bspline import BSplineSurface
+from ._gltf import model_from_gltf
 
 #: Camera: from the front, outside and a little above (matplotlib azimuth, elevation).
 VIEW = (112.0, 10.0)
@@ -39,7 +40,7 @@ def _grid_and_outline(form: Any) -> tuple[np.ndarray, np.ndarray | None]:
             blob = form["mesh_glb"]
             scene = trimesh.load(io.BytesIO(blob.data), file_type="glb", process=False)
             mesh = next(iter(scene.geometry.values())) if isinstance(scene, trimesh.Scene) else scene
-            grid = np.asarray(mesh.vertices, dtype=float)
+            grid = model_from_gltf(np.asarray(mesh.vertices, dtype=float))  # glTF is Y-up: back to z up
         r = int(round(np.sqrt(grid.size // 3)))
         return grid.reshape(r, r, 3), None if outline is None else np.asarray(outline, dtype=float)
     grid = np.asarray(form, dtype=float)

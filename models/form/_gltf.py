@@ -1,0 +1,165 @@
+"""Binary glTF 2.0 (GLB) of Loom's triangle meshes, written directly (numpy, no trimesh).
+
+One writer for every GLB Loom makes (the form model's ``mesh_glb``, the evolution
+service's phenotypes), so they all follow the same conventions (docs/meshes.md):
+
+- **Axes.** glTF is +Y up with the front of an asset facing +Z; Loom's models use the
+  automotive body frame (x rearward, y outboard, z up).  Positions and normals are
+  rotated — a proper rotation, so handedness and winding are kept — by
+  :data:`GLTF_FROM_MODEL`: glTF X = −x (forward), Y = z (up), Z = y (outboard).  A
+  viewer's default camera (on +Z) so sees a door's outside, the front of the car to
+  its right.  :func:`model_from_gltf` undoes it.
+- **Unit.** Metres, as glTF requires (the models' unit too: nothing is scaled).
+- **Normals.** Per vertex, the area-weighted mean of the normals of the triangles
+  around it, so they follow the triangles' winding, which faces outward (+y).
+- **Material.** PBR: a dielectric paint (metallic 0, roughness 0.4), double-sided,
+  since the surfaces are open skins whose inside is seen through any opening.
+- **Names.** The scene, its one node and its mesh carry the name given (``door``, a
+  variant id); the material is ``paint``; ``asset.generator`` is ``Loom <version>``.
+
+The output is a function of the input alone (no clock, no random): the same mesh
+gives the same bytes.  The file is what the Khronos glTF validator passes with no
+error and no warning (tests/unit/test_glb.py).
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from collections.abc import Sequence
+
+import numpy as np
+
+#: glTF coordinates from model coordinates (row vectors: ``p_gltf = p_model @ GLTF_FROM_MODEL.T``).
+#: Symmetric and orthogonal: it is its own inverse.
+GLTF_FROM_MODEL = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
+
+#: The paint of a door: base colour (linear RGB, alpha), metallic and roughness factors.
+PAINT = {"name": "paint", "base_color": (0.089, 0.147, 0.263, 1.0), "metallic": 0.0, "roughness": 0.4}
+
+_ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
+_FLOAT, _UNSIGNED_INT = 5126, 5125
+_JSON, _BIN = 0x4E4F534A, 0x004E4942
+_generator: list[str] = []
+
+
+def gltf_from_model(points: np.ndarray) -> np.ndarray:
+    """Model coordinates (…, 3) — x rearward, y outboard, z up — as glTF's (−x, z, y)."""
+    p = np.asarray(points)
+    return np.stack([-p[..., 0], p[..., 2], p[..., 1]], axis=-1)
+
+
+def model_from_gltf(points: np.ndarray) -> np.ndarray:
+    """glTF coordinates (…, 3) back in model coordinates (the same rotation: it is an involution)."""
+    return gltf_from_model(points)
+
+
+def vertex_normals(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unit normals (n, 3), float32, of ``positions`` (n, 3): area-weighted means of the triangles' normals.
+
+    A vertex whose triangles are all degenerate (or that no triangle uses) takes the
+    mean normal of the whole mesh, so that every normal is a unit vector, as glTF asks.
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    f = np.asarray(faces).reshape(-1, 3)
+    a = p[f[:, 0]]
+    cross = np.cross(p[f[:, 1]] - a, p[f[:, 2]] - a)  # twice the area times the unit normal
+    idx = f.ravel()
+    n = len(p)
+    sums = np.stack([np.bincount(idx, weights=np.repeat(cross[:, c], 3), minlength=n) for c in range(3)], axis=1)
+    length = np.linalg.norm(sums, axis=1)
+    bad = length <= 1e-12 * max(float(length.max(initial=0.0)), 1e-300)
+    if bad.any():
+        total = cross.sum(axis=0)
+        size = np.linalg.norm(total)
+        sums[bad] = total / size if size > 0 else (0.0, 0.0, 1.0)
+        length[bad] = 1.0
+    return (sums / length[:, None]).astype(np.float32)
+
+
+def generator() -> str:
+    """``Loom <version>``, the version of the installed distribution (looked up once)."""
+    if not _generator:
+        import loom
+
+        _generator.append(f"Loom {loom.__version__}")
+    return _generator[0]
+
+
+def glb(positions: np.ndarray, indices: bytes | np.ndarray, *, name: str,
+        material: dict = PAINT, normals: np.ndarray | None = None) -> bytes:
+    """A GLB of one triangle mesh given in **model** coordinates (metres): positions (n, 3), triangles.
+
+    ``indices`` are the triangles, an (m, 3) integer array or its uint32 bytes (the
+    evolution path keeps them as bytes, shared by a generation); ``normals`` (n, 3, model
+    coordinates, unit) replace the computed ones.  Bad input raises ValueError naming it.
+    """
+    model = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    if not np.isfinite(model).all():
+        raise ValueError(f"glb {name!r}: the vertices hold non-finite coordinates (NaN or infinity)")
+    if isinstance(indices, (bytes, bytearray, memoryview)):
+        index_bytes = bytes(indices)
+        if len(index_bytes) % 12:
+            raise ValueError(f"glb {name!r}: {len(index_bytes)} bytes of indices are not whole uint32 triangles")
+        faces = np.frombuffer(index_bytes, dtype=np.uint32).reshape(-1, 3)
+    else:
+        faces = np.asarray(indices)
+        if faces.dtype.kind not in "iu" or faces.ndim != 2 or faces.shape[1] != 3:
+            raise ValueError(f"glb {name!r}: triangles must be an (m, 3) integer array, "
+                             f"got {faces.dtype} of shape {faces.shape}")
+        if faces.size and faces.min() < 0:
+            raise ValueError(f"glb {name!r}: a triangle names a negative vertex index {int(faces.min())}")
+        index_bytes = np.ascontiguousarray(faces, dtype=np.uint32).tobytes()
+    if not len(faces) or not len(model):
+        raise ValueError(f"glb {name!r}: a mesh needs vertices and triangles "
+                         f"(got {len(model)} vertices, {len(faces)} triangles)")
+    low, top = int(faces.min()), int(faces.max())
+    if top >= len(model):
+        raise ValueError(f"glb {name!r}: a triangle names vertex {top}, past the last of {len(model)} vertices")
+    pos = np.ascontiguousarray(gltf_from_model(model), dtype=np.float32)
+    if normals is None:
+        nrm = vertex_normals(pos, faces)
+    else:
+        nrm = np.ascontiguousarray(gltf_from_model(np.asarray(normals, dtype=np.float64).reshape(-1, 3)),
+                                   dtype=np.float32)
+    return _pack(name, material, index_bytes, len(faces) * 3, (low, top), pos, nrm)
+
+
+def _pack(name: str, material: dict, index_bytes: bytes, n_idx: int, span: tuple[int, int],
+          pos: np.ndarray, nrm: np.ndarray) -> bytes:
+    pos_bytes, nrm_bytes = pos.tobytes(), nrm.tobytes()
+    # Every length is a multiple of 4 (uint32 indices, float32 vectors): each view starts aligned.
+    views = [(index_bytes, _ELEMENT_ARRAY_BUFFER), (pos_bytes, _ARRAY_BUFFER), (nrm_bytes, _ARRAY_BUFFER)]
+    offsets = np.cumsum([0] + [len(b) for b, _ in views]).tolist()
+    doc = {
+        "asset": {"version": "2.0", "generator": generator()},
+        "scene": 0,
+        "scenes": [{"name": name, "nodes": [0]}],
+        "nodes": [{"name": name, "mesh": 0}],
+        "meshes": [{"name": name, "primitives": [
+            {"attributes": {"POSITION": 1, "NORMAL": 2}, "indices": 0, "material": 0, "mode": 4}]}],
+        "materials": [_material(material)],
+        "buffers": [{"byteLength": offsets[-1]}],
+        "bufferViews": [{"buffer": 0, "byteOffset": offsets[k], "byteLength": len(b), "target": t}
+                        for k, (b, t) in enumerate(views)],
+        "accessors": [
+            {"bufferView": 0, "componentType": _UNSIGNED_INT, "count": n_idx, "type": "SCALAR",
+             "min": [span[0]], "max": [span[1]]},
+            {"bufferView": 1, "componentType": _FLOAT, "count": len(pos), "type": "VEC3",
+             "min": pos.min(axis=0).tolist(), "max": pos.max(axis=0).tolist()},
+            {"bufferView": 2, "componentType": _FLOAT, "count": len(nrm), "type": "VEC3"},
+        ],
+    }
+    text = json.dumps(doc, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 4)
+    binary = b"".join(b for b, _ in views)
+    total = 12 + 8 + len(text) + 8 + len(binary)
+    return b"".join([struct.pack("<4sII", b"glTF", 2, total), struct.pack("<II", len(text), _JSON), text,
+                     struct.pack("<II", len(binary), _BIN), binary])
+
+
+def _material(m: dict) -> dict:
+    color: Sequence[float] = m["base_color"]
+    return {"name": m["name"], "doubleSided": True,
+            "pbrMetallicRoughness": {"baseColorFactor": [float(c) for c in color],
+                                     "metallicFactor": float(m["metallic"]), "roughnessFactor": float(m["roughness"])}}

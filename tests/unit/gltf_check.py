@@ -1,0 +1,100 @@
+"""GLB files checked from outside Loom: the Khronos glTF validator, and a reader of the container of our own.
+
+- :func:`validate` runs tools/gltf-validator/validate.mjs (the npm ``gltf-validator``,
+  pinned by its package-lock.json, installed by ``make gltf-validator``) on GLBs and
+  returns the validator's reports; :func:`assert_valid` asks 0 errors and 0 warnings.
+- :func:`read_glb` parses a GLB with ``struct`` and ``json`` only (glTF 2.0 §4.4: the
+  12-byte header, the JSON chunk, the BIN chunk), and :func:`accessor` reads an
+  accessor's data as numpy, independently of Loom's writer and of trimesh.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import struct
+import subprocess
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+VALIDATOR = Path(__file__).resolve().parents[2] / "tools" / "gltf-validator"
+
+
+def validate(blobs: dict[str, bytes]) -> dict[str, dict[str, Any]]:
+    """The validator's report of each GLB (name -> report), all in one Node.js process."""
+    node = shutil.which("node")
+    if node is None:
+        pytest.skip("node is not installed: the Khronos glTF validator needs Node.js 18 or later")
+    if not (VALIDATOR / "node_modules" / "gltf-validator" / "package.json").is_file():
+        pytest.fail("the glTF validator's package is not installed: run `make gltf-validator`")
+    with tempfile.TemporaryDirectory() as tmp:
+        paths = []
+        for k, (name, data) in enumerate(blobs.items()):
+            path = Path(tmp) / f"{k}.glb"
+            path.write_bytes(data)
+            paths.append(str(path))
+        proc = subprocess.run([node, str(VALIDATOR / "validate.mjs"), *paths], capture_output=True, text=True,
+                              timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    reports = json.loads(proc.stdout)["reports"]
+    return {name: report for name, report in zip(blobs, reports)}
+
+
+def assert_valid(blobs: dict[str, bytes]) -> dict[str, dict[str, Any]]:
+    """Every GLB passes the validator with no error and no warning; returns the reports (infos, hints left)."""
+    reports = validate(blobs)
+    for name, report in reports.items():
+        issues = report["issues"]
+        bad = [m for m in issues["messages"] if m["severity"] in (0, 1)]
+        assert issues["numErrors"] == 0 and issues["numWarnings"] == 0, f"{name}: {json.dumps(bad, indent=1)}"
+        assert report["info"]["version"] == "2.0" and report["mimeType"] == "model/gltf-binary", name
+    return reports
+
+
+def remaining(reports: dict[str, dict[str, Any]]) -> set[tuple[int, str]]:
+    """The (severity, code) of the infos (2) and hints (3) the reports hold."""
+    return {(m["severity"], m["code"]) for r in reports.values() for m in r["issues"]["messages"]}
+
+
+def read_glb(data: bytes) -> tuple[dict[str, Any], bytes]:
+    """The JSON document and the BIN chunk of a GLB, its framing checked."""
+    magic, version, length = struct.unpack_from("<4sII", data, 0)
+    assert (magic, version, length) == (b"glTF", 2, len(data))
+    json_len, json_type = struct.unpack_from("<II", data, 12)
+    assert json_type == 0x4E4F534A and json_len % 4 == 0
+    doc = json.loads(data[20:20 + json_len])
+    at = 20 + json_len
+    bin_len, bin_type = struct.unpack_from("<II", data, at)
+    assert bin_type == 0x004E4942 and bin_len % 4 == 0 and at + 8 + bin_len == len(data)
+    return doc, data[at + 8:at + 8 + bin_len]
+
+
+_COMPONENTS = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
+_WIDTHS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
+
+
+def accessor(doc: dict[str, Any], binary: bytes, index: int) -> np.ndarray:
+    """An accessor's elements (count, width) from the BIN chunk (tightly packed views, as Loom writes them)."""
+    acc = doc["accessors"][index]
+    view = doc["bufferViews"][acc["bufferView"]]
+    assert "byteStride" not in view
+    dtype = np.dtype(_COMPONENTS[acc["componentType"]]).newbyteorder("<")
+    width = _WIDTHS[acc["type"]]
+    start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+    count = acc["count"] * width
+    assert start + count * dtype.itemsize <= view.get("byteOffset", 0) + view["byteLength"]
+    return np.frombuffer(binary, dtype=dtype, count=count, offset=start).reshape(acc["count"], width)
+
+
+def mesh_of(data: bytes) -> dict[str, Any]:
+    """The one mesh of a Loom GLB: its document, positions, normals, triangles and material."""
+    doc, binary = read_glb(data)
+    (prim,) = doc["meshes"][doc["nodes"][doc["scenes"][doc["scene"]]["nodes"][0]]["mesh"]]["primitives"]
+    return {"doc": doc, "positions": accessor(doc, binary, prim["attributes"]["POSITION"]).astype(float),
+            "normals": accessor(doc, binary, prim["attributes"]["NORMAL"]).astype(float),
+            "triangles": accessor(doc, binary, prim["indices"]).reshape(-1, 3).astype(np.int64),
+            "material": doc["materials"][prim["material"]], "mode": prim.get("mode", 4)}
