@@ -279,10 +279,11 @@ def test_the_phenotype_glb_reads_back_as_the_sampled_surface():
 
     from loom.models.evolution._phenotype import glb_bytes
     from loom.models.form import DoorForm
+    from loom.models.form._gltf import model_from_gltf
 
     geo = DoorForm().geometry()
     samples = geo.sample_batch(np.random.default_rng(0).uniform(-0.02, 0.02, (1, 60)))[0].reshape(-1, 3)
     data = glb_bytes(samples, geo.faces.astype(np.uint32).tobytes(), name="0.1")
     mesh = trimesh.load(io.BytesIO(data), file_type="glb", force="mesh", process=False)
     assert np.array_equal(mesh.faces, geo.faces)
-    assert np.allclose(mesh.vertices, samples, atol=1e-6)
+    assert np.allclose(model_from_gltf(mesh.vertices), samples, atol=1e-6)  # glTF is Y-up (docs/meshes.md)
