@@ -31,7 +31,7 @@ def stl_bytes(vertices: np.ndarray, faces: np.ndarray) -> bytes:
 
 def glb_bytes(vertices: np.ndarray, faces: np.ndarray, *, name: str = "door") -> bytes:
     """A binary glTF (GLB) of the triangulated grid: Y-up, metres, normals, a paint material (docs/meshes.md)."""
-    return _gltf.glb(np.asarray(vertices, dtype=float).reshape(-1, 3), faces, name=name)
+    return _gltf.glb(vertices, faces, name=name)
 
 
 def step_bytes(surface: BSplineSurface, *, name: str = "door") -> bytes:

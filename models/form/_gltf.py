@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import struct
+import threading
 from collections.abc import Sequence
 
 import numpy as np
@@ -60,21 +61,71 @@ def vertex_normals(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
     A vertex whose triangles are all degenerate (or that no triangle uses) takes the
     mean normal of the whole mesh, so that every normal is a unit vector, as glTF asks.
     """
-    p = np.asarray(positions, dtype=np.float64)
-    f = np.asarray(faces).reshape(-1, 3)
-    a = p[f[:, 0]]
-    cross = np.cross(p[f[:, 1]] - a, p[f[:, 2]] - a)  # twice the area times the unit normal
-    idx = f.ravel()
-    n = len(p)
-    sums = np.stack([np.bincount(idx, weights=np.repeat(cross[:, c], 3), minlength=n) for c in range(3)], axis=1)
-    length = np.linalg.norm(sums, axis=1)
+    p = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
+    return _normals([p[:, k] for k in range(3)], _Triangles(np.asarray(faces).reshape(-1, 3)))
+
+
+class _Triangles:
+    """The triangles as the normals use them: one index array per corner, the index span, and the
+    vertex-by-triangle incidence (a sparse matrix: the sums of the triangles' normals at the vertices)."""
+
+    def __init__(self, faces: np.ndarray) -> None:
+        corners = np.ascontiguousarray(faces.T, dtype=np.intp)
+        self.corners = corners
+        self.count = corners.shape[1]
+        self.span = (int(corners.min()), int(corners.max())) if corners.size else (0, -1)
+        self._incidence: dict[int, object] = {}
+
+    def incidence(self, n: int):  # -> scipy.sparse.csr_matrix (n, triangles)
+        m = self._incidence.get(n)
+        if m is None:
+            from scipy.sparse import csr_matrix
+
+            rows, cols = self.corners.ravel(), np.tile(np.arange(self.count), 3)
+            m = self._incidence[n] = csr_matrix((np.ones(rows.size, dtype=np.float32), (rows, cols)),
+                                                shape=(n, self.count))
+        return m
+
+
+def _normals(xyz: list[np.ndarray], tri: _Triangles) -> np.ndarray:
+    # Components apart (structure of arrays): nine 1-D gathers and a hand-written cross product are
+    # several times faster than gathering (m, 3) rows and np.cross.
+    x, y, z = (np.ascontiguousarray(c, dtype=np.float32) for c in xyz)
+    f0, f1, f2 = tri.corners
+    ax, ay, az = x[f0], y[f0], z[f0]
+    ux, uy, uz = x[f1] - ax, y[f1] - ay, z[f1] - az
+    vx, vy, vz = x[f2] - ax, y[f2] - ay, z[f2] - az
+    cross = np.empty((tri.count, 3), dtype=np.float32)  # twice the area times the unit normal, a row per triangle
+    np.subtract(uy * vz, uz * vy, out=cross[:, 0])
+    np.subtract(uz * vx, ux * vz, out=cross[:, 1])
+    np.subtract(ux * vy, uy * vx, out=cross[:, 2])
+    sums = tri.incidence(len(x)) @ cross
+    length = np.sqrt(np.einsum("ij,ij->i", sums, sums))
     bad = length <= 1e-12 * max(float(length.max(initial=0.0)), 1e-300)
     if bad.any():
         total = cross.sum(axis=0)
-        size = np.linalg.norm(total)
+        size = float(np.linalg.norm(total))
         sums[bad] = total / size if size > 0 else (0.0, 0.0, 1.0)
         length[bad] = 1.0
-    return (sums / length[:, None]).astype(np.float32)
+    sums /= length[:, None]
+    return sums.astype(np.float32)
+
+
+#: Prepared triangles of the last index buffers written (a generation's meshes share theirs), by their bytes.
+_prepared: dict[bytes, _Triangles] = {}
+_prepared_lock = threading.Lock()
+
+
+def _triangles(index_bytes: bytes) -> _Triangles:
+    with _prepared_lock:
+        tri = _prepared.get(index_bytes)
+    if tri is None:
+        tri = _Triangles(np.frombuffer(index_bytes, dtype=np.uint32).reshape(-1, 3))
+        with _prepared_lock:
+            while len(_prepared) >= 4:
+                _prepared.pop(next(iter(_prepared)))
+            _prepared[index_bytes] = tri
+    return tri
 
 
 def generator() -> str:
@@ -86,22 +137,22 @@ def generator() -> str:
     return _generator[0]
 
 
-def glb(positions: np.ndarray, indices: bytes | np.ndarray, *, name: str,
-        material: dict = PAINT, normals: np.ndarray | None = None) -> bytes:
+def glb(positions: np.ndarray, indices: bytes | np.ndarray, *, name: str, material: dict = PAINT) -> bytes:
     """A GLB of one triangle mesh given in **model** coordinates (metres): positions (n, 3), triangles.
 
     ``indices`` are the triangles, an (m, 3) integer array or its uint32 bytes (the
-    evolution path keeps them as bytes, shared by a generation); ``normals`` (n, 3, model
-    coordinates, unit) replace the computed ones.  Bad input raises ValueError naming it.
+    evolution path keeps them as bytes, shared by a generation).  Bad input raises
+    ValueError naming what is wrong.
     """
-    model = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
-    if not np.isfinite(model).all():
-        raise ValueError(f"glb {name!r}: the vertices hold non-finite coordinates (NaN or infinity)")
+    model = np.asarray(positions)
+    if model.dtype.kind not in "iuf" or model.size % 3:
+        raise ValueError(f"glb {name!r}: vertices must be real (x, y, z) triples, got {model.dtype} of shape "
+                         f"{model.shape}")
+    model = model.reshape(-1, 3)
     if isinstance(indices, (bytes, bytearray, memoryview)):
         index_bytes = bytes(indices)
         if len(index_bytes) % 12:
             raise ValueError(f"glb {name!r}: {len(index_bytes)} bytes of indices are not whole uint32 triangles")
-        faces = np.frombuffer(index_bytes, dtype=np.uint32).reshape(-1, 3)
     else:
         faces = np.asarray(indices)
         if faces.dtype.kind not in "iu" or faces.ndim != 2 or faces.shape[1] != 3:
@@ -110,23 +161,25 @@ def glb(positions: np.ndarray, indices: bytes | np.ndarray, *, name: str,
         if faces.size and faces.min() < 0:
             raise ValueError(f"glb {name!r}: a triangle names a negative vertex index {int(faces.min())}")
         index_bytes = np.ascontiguousarray(faces, dtype=np.uint32).tobytes()
-    if not len(faces) or not len(model):
+    tri = _triangles(index_bytes)
+    if not tri.count or not len(model):
         raise ValueError(f"glb {name!r}: a mesh needs vertices and triangles "
-                         f"(got {len(model)} vertices, {len(faces)} triangles)")
-    low, top = int(faces.min()), int(faces.max())
-    if top >= len(model):
-        raise ValueError(f"glb {name!r}: a triangle names vertex {top}, past the last of {len(model)} vertices")
-    pos = np.ascontiguousarray(gltf_from_model(model), dtype=np.float32)
-    if normals is None:
-        nrm = vertex_normals(pos, faces)
-    else:
-        nrm = np.ascontiguousarray(gltf_from_model(np.asarray(normals, dtype=np.float64).reshape(-1, 3)),
-                                   dtype=np.float32)
-    return _pack(name, material, index_bytes, len(faces) * 3, (low, top), pos, nrm)
+                         f"(got {len(model)} vertices, {tri.count} triangles)")
+    if tri.span[1] >= len(model):
+        raise ValueError(f"glb {name!r}: a triangle names vertex {tri.span[1]}, past the last of {len(model)} "
+                         "vertices")
+    # glTF (X, Y, Z) = model (-x, z, y), a component at a time (1-D reductions are the fast ones)
+    xyz = [np.negative(model[:, 0], dtype=np.float32), model[:, 2].astype(np.float32), model[:, 1].astype(np.float32)]
+    lo, hi = [float(c.min()) for c in xyz], [float(c.max()) for c in xyz]
+    if not np.isfinite(lo + hi).all():  # a NaN or an infinity anywhere shows in the bounds
+        raise ValueError(f"glb {name!r}: the vertices hold non-finite coordinates (NaN or infinity)")
+    pos = np.stack(xyz, axis=1)
+    nrm = _normals(xyz, tri)
+    return _pack(name, material, index_bytes, 3 * tri.count, tri.span, pos, (lo, hi), nrm)
 
 
 def _pack(name: str, material: dict, index_bytes: bytes, n_idx: int, span: tuple[int, int],
-          pos: np.ndarray, nrm: np.ndarray) -> bytes:
+          pos: np.ndarray, bounds: tuple[list[float], list[float]], nrm: np.ndarray) -> bytes:
     pos_bytes, nrm_bytes = pos.tobytes(), nrm.tobytes()
     # Every length is a multiple of 4 (uint32 indices, float32 vectors): each view starts aligned.
     views = [(index_bytes, _ELEMENT_ARRAY_BUFFER), (pos_bytes, _ARRAY_BUFFER), (nrm_bytes, _ARRAY_BUFFER)]
@@ -146,7 +199,7 @@ def _pack(name: str, material: dict, index_bytes: bytes, n_idx: int, span: tuple
             {"bufferView": 0, "componentType": _UNSIGNED_INT, "count": n_idx, "type": "SCALAR",
              "min": [span[0]], "max": [span[1]]},
             {"bufferView": 1, "componentType": _FLOAT, "count": len(pos), "type": "VEC3",
-             "min": pos.min(axis=0).tolist(), "max": pos.max(axis=0).tolist()},
+             "min": bounds[0], "max": bounds[1]},
             {"bufferView": 2, "componentType": _FLOAT, "count": len(nrm), "type": "VEC3"},
         ],
     }

@@ -254,6 +254,8 @@ def test_bad_meshes_are_refused_with_what_is_wrong():
         glb_bytes(square, faces - 1)
     with pytest.raises(ValueError, match=r"\(m, 3\) integer array"):
         glb_bytes(square, faces.astype(float))
+    with pytest.raises(ValueError, match=r"vertices must be real \(x, y, z\) triples, got float64 of shape \(4, 2\)"):
+        glb_bytes(square[:, :2], faces)
     with pytest.raises(ValueError, match="needs vertices and triangles"):
         glb_bytes(square, np.zeros((0, 3), dtype=int))
     with pytest.raises(ValueError, match="not whole uint32 triangles"):
