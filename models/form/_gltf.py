@@ -66,15 +66,20 @@ def vertex_normals(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 class _Triangles:
-    """The triangles as the normals use them: one index array per corner, the index span, and the
-    vertex-by-triangle incidence (a sparse matrix: the sums of the triangles' normals at the vertices)."""
+    """The triangles as the normals use them: one index array per corner, the index span, the
+    vertex-by-triangle incidence (a sparse matrix: the sums of the triangles' normals at the vertices),
+    and ``grid``: r when they are the triangles of an r x r sample grid (``_geometry.grid_faces``)."""
 
     def __init__(self, faces: np.ndarray) -> None:
+        from ._geometry import grid_faces
+
         corners = np.ascontiguousarray(faces.T, dtype=np.intp)
         self.corners = corners
         self.count = corners.shape[1]
         self.span = (int(corners.min()), int(corners.max())) if corners.size else (0, -1)
         self._incidence: dict[int, object] = {}
+        r = int(round(np.sqrt(self.count / 2))) + 1
+        self.grid = r if r > 1 and 2 * (r - 1) ** 2 == self.count and np.array_equal(faces, grid_faces(r, r)) else 0
 
     def incidence(self, n: int):  # -> scipy.sparse.csr_matrix (n, triangles)
         m = self._incidence.get(n)
@@ -91,6 +96,8 @@ def _normals(xyz: list[np.ndarray], tri: _Triangles) -> np.ndarray:
     # Components apart (structure of arrays): nine 1-D gathers and a hand-written cross product are
     # several times faster than gathering (m, 3) rows and np.cross.
     x, y, z = (np.ascontiguousarray(c, dtype=np.float32) for c in xyz)
+    if tri.grid and len(x) == tri.grid ** 2:
+        return _unit(*_grid_sums((x, y, z), tri.grid))
     f0, f1, f2 = tri.corners
     ax, ay, az = x[f0], y[f0], z[f0]
     ux, uy, uz = x[f1] - ax, y[f1] - ay, z[f1] - az
@@ -99,11 +106,39 @@ def _normals(xyz: list[np.ndarray], tri: _Triangles) -> np.ndarray:
     np.subtract(uy * vz, uz * vy, out=cross[:, 0])
     np.subtract(uz * vx, ux * vz, out=cross[:, 1])
     np.subtract(ux * vy, uy * vx, out=cross[:, 2])
-    sums = tri.incidence(len(x)) @ cross
+    return _unit(tri.incidence(len(x)) @ cross, cross.sum(axis=0))
+
+
+def _grid_sums(xyz: tuple[np.ndarray, ...], r: int) -> tuple[np.ndarray, np.ndarray]:
+    """The same sums on an r x r grid by slicing, no gathers (the evolution path's meshes; 1.6x faster).
+
+    Cell (a, b) holds the triangles (p00, p01, p10) and (p11, p10, p01) of ``grid_faces``.
+    """
+    c = [v.reshape(r, r) for v in xyz]
+    u1 = [g[:-1, 1:] - g[:-1, :-1] for g in c]  # p01 - p00
+    v1 = [g[1:, :-1] - g[:-1, :-1] for g in c]  # p10 - p00
+    u2 = [g[1:, :-1] - g[1:, 1:] for g in c]  # p10 - p11
+    v2 = [g[:-1, 1:] - g[1:, 1:] for g in c]  # p01 - p11
+    sums = np.zeros((3, r, r), dtype=np.float32)
+    total = np.empty(3)
+    for k, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
+        c1 = u1[i] * v1[j] - u1[j] * v1[i]
+        c2 = u2[i] * v2[j] - u2[j] * v2[i]
+        both = c1 + c2
+        s = sums[k]
+        s[:-1, :-1] += c1
+        s[1:, 1:] += c2
+        s[:-1, 1:] += both
+        s[1:, :-1] += both
+        total[k] = both.sum()
+    return sums.reshape(3, -1).T.copy(), total
+
+
+def _unit(sums: np.ndarray, total: np.ndarray) -> np.ndarray:
+    """The sums of the triangles' normals at the vertices as unit vectors; the mesh's mean for a zero sum."""
     length = np.sqrt(np.einsum("ij,ij->i", sums, sums))
     bad = length <= 1e-12 * max(float(length.max(initial=0.0)), 1e-300)
     if bad.any():
-        total = cross.sum(axis=0)
         size = float(np.linalg.norm(total))
         sums[bad] = total / size if size > 0 else (0.0, 0.0, 1.0)
         length[bad] = 1.0

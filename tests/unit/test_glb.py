@@ -264,6 +264,27 @@ def test_bad_meshes_are_refused_with_what_is_wrong():
         variant_glb(square, (faces + 1).astype(np.uint32).tobytes(), name="0.1")
 
 
+def test_the_grid_shortcut_gives_the_normals_of_the_general_path(form):
+    """The writer sums a sample grid's triangle normals by slicing; the same triangles shuffled take the
+    general path (a sparse vertex-by-triangle sum): both are the area-weighted normals, alike to float32."""
+    from loom.models.form import _gltf
+
+    geo = form.geometry(b_pillar_scale=1.2)
+    grid = geo.sample_batch(np.random.default_rng(1).uniform(-0.03, 0.03, (1, 60)))[0].reshape(-1, 3)
+    faces = geo.faces
+    shuffled = faces[np.random.default_rng(2).permutation(len(faces))]
+    a, b = mesh_of(_gltf.glb(grid, faces, name="grid")), mesh_of(_gltf.glb(grid, shuffled, name="shuffled"))
+    assert _gltf._triangles(faces.astype(np.uint32).tobytes()).grid == 64
+    assert _gltf._triangles(shuffled.astype(np.uint32).tobytes()).grid == 0
+    assert np.allclose(a["normals"], b["normals"], atol=2e-6)
+    p, t = a["positions"], a["triangles"]  # and both are the area-weighted means, computed here in float64
+    cross = np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]])
+    sums = np.zeros_like(p)
+    for k in range(3):
+        np.add.at(sums, t[:, k], cross)
+    assert np.allclose(a["normals"], sums / np.linalg.norm(sums, axis=1, keepdims=True), atol=2e-5)
+
+
 def test_a_degenerate_corner_still_gets_a_unit_normal():
     """A vertex whose triangles have no area (a collapsed grid row) takes the mesh's mean normal: valid glTF."""
     from loom.models.form._export import glb_bytes
