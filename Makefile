@@ -74,7 +74,8 @@ $(NODE_HOST)/node_modules/.package-lock.json: $(NODE_HOST)/package-lock.json
 	@if command -v npm >/dev/null; then cd $(NODE_HOST) && npm ci --ignore-scripts --no-audit --no-fund; \
 	  else echo "make: npm is not installed, so the Node.js model host has no packages (its tests need them)"; fi
 
-# The Khronos glTF validator (npm gltf-validator) that the tests run on every GLB Loom writes, as its lock pins it.
+# The Khronos glTF validator (npm gltf-validator) and three.js's GLTFLoader (npm three), which the tests run on
+# every GLB Loom writes, as tools/gltf-validator/package-lock.json pins them.
 GLTF_VALIDATOR := tools/gltf-validator
 gltf-validator: $(GLTF_VALIDATOR)/node_modules/.package-lock.json
 $(GLTF_VALIDATOR)/node_modules/.package-lock.json: $(GLTF_VALIDATOR)/package-lock.json

@@ -14,8 +14,11 @@ service's phenotypes), so they all follow the same conventions (docs/meshes.md):
   around it, so they follow the triangles' winding, which faces outward (+y).
 - **Material.** PBR: a dielectric paint (metallic 0, roughness 0.4), double-sided,
   since the surfaces are open skins whose inside is seen through any opening.
-- **Names.** The scene, its one node and its mesh carry the name given (``door``, a
-  variant id); the material is ``paint``; ``asset.generator`` is ``Loom <version>``.
+- **Names.** The one node and its mesh carry the name given (``door``, a variant id);
+  the scene has none (three.js would give its name to the scene's group and rename the
+  mesh ``door_1``; it strips ``.`` from object names, so variant ``1.3`` is ``13``
+  there, and keeps the name as given in ``userData.name``); the material is ``paint``;
+  ``asset.generator`` is ``Loom <version>``.
 
 The output is a function of the input alone (no clock, no random): the same mesh
 gives the same bytes.  The file is what the Khronos glTF validator passes with no
@@ -222,7 +225,7 @@ def _pack(name: str, material: dict, index_bytes: bytes, n_idx: int, span: tuple
     doc = {
         "asset": {"version": "2.0", "generator": generator()},
         "scene": 0,
-        "scenes": [{"name": name, "nodes": [0]}],
+        "scenes": [{"nodes": [0]}],
         "nodes": [{"name": name, "mesh": 0}],
         "meshes": [{"name": name, "primitives": [
             {"attributes": {"POSITION": 1, "NORMAL": 2}, "indices": 0, "material": 0, "mode": 4}]}],

@@ -3,6 +3,8 @@
 - :func:`validate` runs tools/gltf-validator/validate.mjs (the npm ``gltf-validator``,
   pinned by its package-lock.json, installed by ``make gltf-validator``) on GLBs and
   returns the validator's reports; :func:`assert_valid` asks 0 errors and 0 warnings.
+- :func:`three_load` loads GLBs with three.js's GLTFLoader (tools/gltf-validator/three-load.mjs)
+  and returns the meshes three.js made: their materials, attributes and world bounds.
 - :func:`read_glb` parses a GLB with ``struct`` and ``json`` only (glTF 2.0 §4.4: the
   12-byte header, the JSON chunk, the BIN chunk), and :func:`accessor` reads an
   accessor's data as numpy, independently of Loom's writer and of trimesh.
@@ -24,24 +26,31 @@ import pytest
 VALIDATOR = Path(__file__).resolve().parents[2] / "tools" / "gltf-validator"
 
 
-def validate(blobs: dict[str, bytes]) -> dict[str, dict[str, Any]]:
-    """The validator's report of each GLB (name -> report), all in one Node.js process."""
+def _run(script: str, package: str, blobs: dict[str, bytes]) -> dict[str, Any]:
     node = shutil.which("node")
     if node is None:
-        pytest.skip("node is not installed: the Khronos glTF validator needs Node.js 18 or later")
-    if not (VALIDATOR / "node_modules" / "gltf-validator" / "package.json").is_file():
-        pytest.fail("the glTF validator's package is not installed: run `make gltf-validator`")
+        pytest.skip("node is not installed: the glTF checks need Node.js 18 or later")
+    if not (VALIDATOR / "node_modules" / package / "package.json").is_file():
+        pytest.fail(f"the npm package {package} of tools/gltf-validator is not installed: run `make gltf-validator`")
     with tempfile.TemporaryDirectory() as tmp:
         paths = []
-        for k, (name, data) in enumerate(blobs.items()):
+        for k, data in enumerate(blobs.values()):
             path = Path(tmp) / f"{k}.glb"
             path.write_bytes(data)
             paths.append(str(path))
-        proc = subprocess.run([node, str(VALIDATOR / "validate.mjs"), *paths], capture_output=True, text=True,
-                              timeout=120)
+        proc = subprocess.run([node, str(VALIDATOR / script), *paths], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    reports = json.loads(proc.stdout)["reports"]
-    return {name: report for name, report in zip(blobs, reports)}
+    return json.loads(proc.stdout)
+
+
+def validate(blobs: dict[str, bytes]) -> dict[str, dict[str, Any]]:
+    """The validator's report of each GLB (name -> report), all in one Node.js process."""
+    return dict(zip(blobs, _run("validate.mjs", "gltf-validator", blobs)["reports"]))
+
+
+def three_load(blobs: dict[str, bytes]) -> dict[str, list[dict[str, Any]]]:
+    """What three.js's GLTFLoader makes of each GLB (name -> its meshes: name, material, bounds...)."""
+    return {name: f["meshes"] for name, f in zip(blobs, _run("three-load.mjs", "three", blobs)["files"])}
 
 
 def assert_valid(blobs: dict[str, bytes]) -> dict[str, dict[str, Any]]:

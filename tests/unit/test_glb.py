@@ -19,7 +19,7 @@ import pytest
 from loom.models.form import DoorForm
 from loom.models.form import _shapes
 
-from gltf_check import assert_valid, mesh_of, remaining, validate  # beside this file (tests/unit is on sys.path)
+from gltf_check import assert_valid, mesh_of, remaining, three_load, validate  # beside this file (tests/unit is on sys.path)
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 GLB = "model/gltf-binary"
@@ -213,10 +213,25 @@ def test_the_material_is_a_double_sided_paint_not_a_metal_and_everything_is_name
     assert len(pbr["baseColorFactor"]) == 4 and pbr["baseColorFactor"][3] == 1.0 and max(pbr["baseColorFactor"]) > 0
     assert mat["doubleSided"] is True and mat["name"] == "paint"  # an open skin: its inside shows through openings
     assert doc["asset"]["version"] == "2.0" and doc["asset"]["generator"].startswith("Loom ")
-    assert doc["scenes"][doc["scene"]]["name"] == "door" and doc["nodes"][0]["name"] == "door"
+    assert doc["scenes"][doc["scene"]]["nodes"] == [0] and doc["nodes"][0]["name"] == "door"
     assert doc["meshes"][0]["name"] == "door" and m["mode"] == 4
     assert "matrix" not in doc["nodes"][0] and "rotation" not in doc["nodes"][0]  # the axes are in the data
     assert mesh_of(door_glbs["archetype"][0])["doc"]["nodes"][0]["name"] == "archetype"
+
+
+def test_three_js_loads_a_lit_double_sided_y_up_door_named_door(door_glbs, variants):
+    """three.js's GLTFLoader, as a page runs it: a MeshStandardMaterial that is not metal, both sides, normals,
+    the door standing on y = 0 up to its 1.20 m roof rail, named as the node (the scene has no name to take it)."""
+    loaded = three_load({"door": door_glbs["door"][0], "variant": variants["1.3"][0]})
+    (door,), (variant,) = loaded["door"], loaded["variant"]
+    for mesh in (door, variant):
+        assert mesh["material"] == "MeshStandardMaterial" and mesh["metalness"] == 0 and mesh["doubleSided"]
+        assert mesh["attributes"] == ["normal", "position"] and mesh["vertices"] == 64 * 64
+    assert door["name"] == "door" and door["userData"] == {"name": "door"}
+    assert variant["userData"] == {"name": "1.3"}  # three.js strips "." from object names ("13"), keeps it here
+    assert door["min"][1] == pytest.approx(0.0, abs=0.004) and door["max"][1] == pytest.approx(_shapes.RAIL_REAR,
+                                                                                                abs=0.004)
+    assert door["max"][2] - door["min"][2] < 0.25  # thin along Z, the direction a default camera looks along
 
 
 def test_each_variant_glb_is_its_sampled_surface_y_up_named_by_its_id(variants):
