@@ -58,16 +58,6 @@ def model_from_gltf(points: np.ndarray) -> np.ndarray:
     return gltf_from_model(points)
 
 
-def vertex_normals(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Unit normals (n, 3), float32, of ``positions`` (n, 3): area-weighted means of the triangles' normals.
-
-    A vertex whose triangles are all degenerate (or that no triangle uses) takes the
-    mean normal of the whole mesh, so that every normal is a unit vector, as glTF asks.
-    """
-    p = np.asarray(positions, dtype=np.float32).reshape(-1, 3)
-    return _normals([p[:, k] for k in range(3)], _Triangles(np.asarray(faces).reshape(-1, 3)))
-
-
 class _Triangles:
     """The triangles as the normals use them: one index array per corner, the index span, the
     vertex-by-triangle incidence (a sparse matrix: the sums of the triangles' normals at the vertices),

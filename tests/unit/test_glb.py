@@ -134,6 +134,15 @@ def test_a_file_with_a_fault_is_caught_by_the_validator(door_glbs):
 
 
 # -- read back: axes, units, normals, material, names ----------------------------------------------------------
+def test_the_axes_are_a_proper_rotation_and_its_own_inverse():
+    from loom.models.form._gltf import GLTF_FROM_MODEL, gltf_from_model, model_from_gltf
+
+    p = np.random.default_rng(4).normal(size=(10, 3))
+    assert np.array_equal(gltf_from_model(p), to_gltf(p)) and np.allclose(p @ GLTF_FROM_MODEL.T, to_gltf(p))
+    assert np.linalg.det(GLTF_FROM_MODEL) == pytest.approx(1.0)  # handedness and winding kept
+    assert np.array_equal(model_from_gltf(gltf_from_model(p)), p)
+
+
 def test_the_door_is_y_up_in_metres_its_height_along_plus_y(door_glbs):
     m = mesh_of(door_glbs["door"][0])
     p = m["positions"]
