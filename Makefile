@@ -18,8 +18,8 @@ PODMAN_COMPOSE_VERSION := 1.6.0
 NODE_HOST := tests/integration/hosts/node
 export PATH := $(CURDIR)/$(BIN):$(TOOLS):$(PATH)
 
-.PHONY: setup proto philote-proto interop-venv tools helm-tools test-helm mbpoll netns-tools node-hosts fmu-tools lint \
-  contract-release test test-unit \
+.PHONY: setup proto philote-proto interop-venv tools helm-tools test-helm mbpoll netns-tools node-hosts fmu-tools \
+  gltf-validator lint contract-release test test-unit \
   test-integration test-deploy deploy-tools demo bench dist clean
 
 setup: $(VENV)/.installed proto philote-proto
@@ -104,6 +104,14 @@ $(NODE_HOST)/node_modules/.package-lock.json: $(NODE_HOST)/package-lock.json
 	@if command -v npm >/dev/null; then cd $(NODE_HOST) && npm ci --ignore-scripts --no-audit --no-fund; \
 	  else echo "make: npm is not installed, so the Node.js model host has no packages (its tests need them)"; fi
 
+# The Khronos glTF validator (npm gltf-validator) and three.js's GLTFLoader (npm three), which the tests run on
+# every GLB Loom writes, as tools/gltf-validator/package-lock.json pins them.
+GLTF_VALIDATOR := tools/gltf-validator
+gltf-validator: $(GLTF_VALIDATOR)/node_modules/.package-lock.json
+$(GLTF_VALIDATOR)/node_modules/.package-lock.json: $(GLTF_VALIDATOR)/package-lock.json
+	@if command -v npm >/dev/null; then cd $(GLTF_VALIDATOR) && npm ci --ignore-scripts --no-audit --no-fund; \
+	  else echo "make: npm is not installed, so the glTF validator is missing (the GLB tests need it)"; fi
+
 # google/rpc/*.proto for buf, from the pinned googleapis-common-protos (its Python code is what runs).
 GOOGLE_RPC := $(CURDIR)/.tools/proto/google/rpc
 $(GOOGLE_RPC)/status.proto: $(VENV)/.installed
@@ -125,13 +133,13 @@ lint: setup tools $(GOOGLE_RPC)/status.proto
 contract-release: tools $(GOOGLE_RPC)/status.proto
 	$(TOOLS)/buf build --exclude-source-info -o $(RELEASED)
 
-test: setup lint node-hosts fmu-tools interop-venv
+test: setup lint node-hosts fmu-tools interop-venv gltf-validator
 	$(BIN)/python -m pytest
 
-test-unit: setup
+test-unit: setup gltf-validator
 	$(BIN)/python -m pytest tests/unit
 
-test-integration: setup tools node-hosts fmu-tools interop-venv
+test-integration: setup tools node-hosts fmu-tools interop-venv gltf-validator
 	$(BIN)/python -m pytest tests/integration
 
 # The containers of deploy/: podman, runc and mmdebstrap from Debian's packages (as root), podman-compose from PyPI
@@ -159,4 +167,5 @@ dist: setup
 
 clean:
 	-$(BIN)/loom down
-	rm -rf $(VENV) $(INTEROP_VENV) .tools .loom out loom/v1 loom/evolution $(NODE_HOST)/node_modules adapters/philote/*_pb2*.py
+	rm -rf $(VENV) $(INTEROP_VENV) .tools .loom out loom/v1 loom/evolution $(NODE_HOST)/node_modules adapters/philote/*_pb2*.py \
+	  $(GLTF_VALIDATOR)/node_modules
