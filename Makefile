@@ -16,12 +16,13 @@ HELM_LDFLAGS := -X helm.sh/helm/v3/internal/version.version=$(HELM_VERSION) \
   $(foreach p,pkg/lint/rules pkg/chartutil,-X helm.sh/helm/v3/$(p).k8sVersionMajor=1 -X helm.sh/helm/v3/$(p).k8sVersionMinor=$(HELM_KUBE_MINOR))
 PODMAN_COMPOSE_VERSION := 1.6.0
 NODE_HOST := tests/integration/hosts/node
+WEB := services/web
 export PATH := $(CURDIR)/$(BIN):$(TOOLS):$(PATH)
 
-.PHONY: setup proto tools helm-tools test-helm mbpoll netns-tools node-hosts lint contract-release test test-unit \
+.PHONY: setup proto tools helm-tools test-helm mbpoll netns-tools node-hosts web-assets chromium lint contract-release test test-unit \
   test-integration test-deploy deploy-tools demo bench dist clean
 
-setup: $(VENV)/.installed proto
+setup: $(VENV)/.installed proto web-assets
 
 $(VENV)/.installed: requirements.lock pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -74,6 +75,18 @@ $(NODE_HOST)/node_modules/.package-lock.json: $(NODE_HOST)/package-lock.json
 	@if command -v npm >/dev/null; then cd $(NODE_HOST) && npm ci --ignore-scripts --no-audit --no-fund; \
 	  else echo "make: npm is not installed, so the Node.js model host has no packages (its tests need them)"; fi
 
+# three.js for `loom web` (services/web/package.json, exactly as its package-lock.json pins it), served by Loom itself.
+web-assets: $(WEB)/node_modules/.package-lock.json
+$(WEB)/node_modules/.package-lock.json: $(WEB)/package-lock.json
+	@if command -v npm >/dev/null; then cd $(WEB) && npm ci --ignore-scripts --no-audit --no-fund; \
+	  else echo "make: npm is not installed, so \`loom web\` has no three.js (its pages and tests need it)"; fi
+
+# Debian's Chromium for the browser tests (tests/integration/test_web_e2e.py drive it with Playwright; never
+# `playwright install`, which downloads a browser build of its own).
+chromium:
+	@command -v chromium >/dev/null || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; } \
+	  || echo "make: could not install chromium (needs root and Debian's packages); the browser tests will be skipped"
+
 # google/rpc/*.proto for buf, from the pinned googleapis-common-protos (its Python code is what runs).
 GOOGLE_RPC := $(CURDIR)/.tools/proto/google/rpc
 $(GOOGLE_RPC)/status.proto: $(VENV)/.installed
@@ -95,13 +108,13 @@ lint: setup tools $(GOOGLE_RPC)/status.proto
 contract-release: tools $(GOOGLE_RPC)/status.proto
 	$(TOOLS)/buf build --exclude-source-info -o $(RELEASED)
 
-test: setup lint node-hosts
+test: setup lint node-hosts chromium
 	$(BIN)/python -m pytest
 
 test-unit: setup
 	$(BIN)/python -m pytest tests/unit
 
-test-integration: setup tools node-hosts
+test-integration: setup tools node-hosts chromium
 	$(BIN)/python -m pytest tests/integration
 
 # The containers of deploy/: podman, runc and mmdebstrap from Debian's packages (as root), podman-compose from PyPI
@@ -116,7 +129,7 @@ deploy-tools:
 test-deploy: setup deploy-tools helm-tools $(TOOLS)/grpc-health-probe
 	image=$$(deploy/build-image.sh) && LOOM_TEST_DEPLOY=1 LOOM_IMAGE=$$image $(BIN)/python -m pytest tests/deploy
 
-demo: setup
+demo: setup chromium
 	$(BIN)/python scripts/demo.py
 
 bench: setup
@@ -129,4 +142,4 @@ dist: setup
 
 clean:
 	-$(BIN)/loom down
-	rm -rf $(VENV) .tools .loom out loom/v1 loom/evolution $(NODE_HOST)/node_modules
+	rm -rf $(VENV) .tools .loom out loom/v1 loom/evolution $(NODE_HOST)/node_modules $(WEB)/node_modules

@@ -12,6 +12,7 @@
     loom graph [-o FILE]       a picture of the models and their connections (.png, .svg or .pdf)
     loom modbus serve | poll MAP   the project on Modbus TCP: a server for panels, a poller of devices
     loom evolve ...            interactive evolution of the door's form (see `loom evolve --help`)
+    loom web                   the workbench in the browser: the project live, the door in 3-D, evolution
 
 Reading commands take ``--json``.  Errors are one line on stderr and exit code 1
 (2 for a usage error); never a traceback.  With ``--json`` (any command) the line
@@ -607,6 +608,9 @@ def _parser() -> argparse.ArgumentParser:
     from ._evolve import register as register_evolve
 
     register_evolve(sub)  # loom evolve serve | start GENES | mutate | rank | mate | undo | commit | sheet
+    from ._web import register as register_web
+
+    register_web(sub)  # loom web: the workbench in the browser
     return parser
 
 
