@@ -9,7 +9,9 @@
 3. writes what people would rather look at into out/demo/: the door before and
    after (PNG), the graph of models (PNG), the door surface (STEP, GLB, STL) and the
    glass subsystem (STEP, STL) of both revisions;
-4. prints a table of what changed, and stops the project (``--keep`` leaves it up).
+4. starts the evolution service and ``loom web``, takes screenshots of its three pages
+   (out/demo/web_*.png) and prints its address;
+5. prints a table of what changed, and stops the project (``--keep`` leaves it up, and ``loom web``).
 
 Everything goes through the ``loom`` command and the client SDK, as a user's own
 script would.
@@ -91,10 +93,15 @@ def main() -> int:
         for p in SHOWN:
             table.add_row(p, describe(shown_before[p], units[p]), describe(shown_after[p], units[p]))
         console.print(table)
+        import demo_web  # the workbench in the browser: `loom web`, screenshots of its pages (docs/web.md)
+
+        url = demo_web.run(ROOT, OUT, keep=args.keep, console=console)
         console.print(f"pictures and CAD files in {OUT.relative_to(ROOT)}/:")
         for f in sorted(OUT.iterdir()):
             if f.is_file():
                 console.print(f"  {f.name:32s} {f.stat().st_size / 1024:8.1f} kB")
+        console.print(f"the workbench in the browser: {url}" + ("" if args.keep else
+                      " (stopped with the project; `make demo` with --keep, or `loom web`, leaves it up)"))
     finally:
         if not args.keep:
             loom("down", check=False)

@@ -15,7 +15,8 @@ const state = {
   session: null, generation: null, scenes: new Map(), cells: new Map(), selected: [], focus: null,
   marks: new Map(), yaw: 0.5, pitch: 0.25, spin: true, fit: null, busy: false, thumbs: new Map(), loading: 0,
 };
-window.loomEvo = { timings: [] };
+// what the tests and benchmarks/bench_web.py read: click-to-render times, the session, one frame on demand
+window.loomEvo = { timings: [], session: () => state.session && state.session.id, draw: () => draw() };
 
 function makeScene(object) {
   const scene = new THREE.Scene();
@@ -41,7 +42,7 @@ function buildGrid() {
 function placeCamera() {
   if (!state.fit) return;
   const { center, radius } = state.fit;
-  const d = radius / Math.sin((camera.fov * Math.PI) / 360) * 1.02;
+  const d = radius / Math.sin((camera.fov * Math.PI) / 360) * 0.8;
   camera.position.set(center.x + d * Math.sin(state.yaw) * Math.cos(state.pitch), center.y + d * Math.sin(state.pitch),
     center.z + d * Math.cos(state.yaw) * Math.cos(state.pitch));
   camera.near = d / 100; camera.far = d * 10;
@@ -316,6 +317,8 @@ async function main() {
   buildGrid();
   wire();
   requestAnimationFrame(frame);
+  const project = await api('GET', '/api/project');
+  document.getElementById('project-name').textContent = `Loom · ${project.name}`;
   const status = await api('GET', '/api/evolution');
   liveEvents({ revision: (r) => { document.body.dataset.headRevision = r.revision; } });
   if (!status.available) {

@@ -13,12 +13,14 @@ export function parseGLB(buffer) {
   return new Promise((resolve, reject) => gltf.parse(buffer, '', (g) => resolve(g.scene), reject));
 }
 
-// An STL (no frame convention of its own; CAD writes it Z-up) as a mesh in glTF's Y-up frame.
-export function parseSTL(buffer, material) {
+// An STL (it has no unit or frame of its own; CAD writes millimetres, Z up) as a mesh in glTF's frame: metres,
+// Y up.
+export function parseSTL(buffer, material, metresPerUnit = 0.001) {
   const geometry = stl.parse(buffer);
   geometry.computeVertexNormals();
   const mesh = new THREE.Mesh(geometry, material);
   mesh.rotation.x = -Math.PI / 2;
+  mesh.scale.setScalar(metresPerUnit);
   return mesh;
 }
 
