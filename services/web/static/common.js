@@ -82,4 +82,6 @@ export function message(text, kind = 'info') {
   const item = el('div', { class: `msg ${kind}`, role: kind === 'error' ? 'alert' : 'status' }, text);
   box.prepend(item);
   while (box.children.length > 6) box.lastChild.remove();
+  if (kind !== 'error') setTimeout(() => item.remove(), 6000);
+  else item.addEventListener('click', () => item.remove());
 }
