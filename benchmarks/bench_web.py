@@ -57,7 +57,10 @@ FLOOR_JS = """async () => {
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=15, help="generations asked for and timed")
+    parser.add_argument("--quick", action="store_true", help="3 rounds: a smoke run")
     args = parser.parse_args()
+    if args.quick:
+        args.rounds = 3
     from playwright.sync_api import sync_playwright
 
     children = Children()

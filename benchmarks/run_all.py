@@ -7,7 +7,8 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-BENCHMARKS = ["bench_form.py", "bench_solver.py", "bench_door.py", "bench_evolution.py", "bench_journal.py"]
+BENCHMARKS = ["bench_form.py", "bench_solver.py", "bench_door.py", "bench_evolution.py", "bench_journal.py",
+              "bench_web.py"]
 
 
 def main() -> int:

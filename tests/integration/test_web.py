@@ -19,7 +19,7 @@ from loom.models.pump import operating_point
 
 from loom.client import SolverClient
 
-from .conftest import EXAMPLES, Running, cli_env, loom
+from .conftest import EXAMPLES, PROJECTS, Running, cli_env, loom
 from .webserver import start_web, stop_web
 
 pytestmark = pytest.mark.integration
@@ -192,6 +192,30 @@ def test_the_evolution_page_says_when_no_evolution_service_runs(pump_web):
     _, web = pump_web
     status = web.get("/api/evolution")
     assert status["available"] is False and "loom evolve serve" in status["message"]
+
+
+def test_in_a_secured_project_the_page_acts_with_the_callers_token_and_its_roles(up):
+    run = up(PROJECTS / "secure_pump.yaml")
+    tokens = {name: run.loom("token", "create", name, "--role", role, check=True).stdout.strip()
+              for name, role in (("alice", "pipe_fitter"), ("bob", "operator"))}
+    alice = start_web(run.run_dir, env={"LOOM_TOKEN": tokens["alice"]})
+    try:
+        head = alice.get("/api/project")["head_revision"]
+        status, _, data = alice.request("POST", "/api/propagate", {"changes": {"pump.shutoff_head": 45}}, headers={
+            "Content-Type": "application/json", "X-Loom-CSRF": alice.csrf})
+        assert status == 403
+        error = error_of(data)
+        assert error["code"] == "PERMISSION_DENIED" and "alice" in error["message"]
+        assert alice.get("/api/project")["head_revision"] == head
+    finally:
+        stop_web(alice)
+    bob = start_web(run.run_dir, env={"LOOM_TOKEN": tokens["bob"]})
+    try:
+        result = bob.post("/api/propagate", {"changes": {"pump.shutoff_head": 45}})
+        assert result["revision"] == head + 1
+        assert bob.get("/api/log?limit=1")["revisions"][0]["author"] == "bob"  # the token's name, not "web"
+    finally:
+        stop_web(bob)
 
 
 def test_loom_web_refuses_a_non_loopback_address_without_tls(tmp_path):

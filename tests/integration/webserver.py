@@ -68,10 +68,12 @@ class Web:
             r.close()
 
 
-def start_web(run_dir: Path, *args: str) -> Web:
-    """`loom web --port 0 ARGS` for the project of ``run_dir``; returns once it prints its address."""
+def start_web(run_dir: Path, *args: str, env: dict[str, str] | None = None) -> Web:
+    """`loom web --port 0 ARGS` for the project of ``run_dir`` (``env``: variables to add, e.g. LOOM_TOKEN);
+    returns once it prints its address."""
     proc = subprocess.Popen([sys.executable, "-m", "loom", "web", "--port", "0", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, env=cli_env(run_dir), cwd=run_dir.parent)
+                            stderr=subprocess.STDOUT, text=True, env={**cli_env(run_dir), **(env or {})},
+                            cwd=run_dir.parent)
     assert proc.stdout is not None
     lines = []
     for line in proc.stdout:  # the readiness line, or the process's end

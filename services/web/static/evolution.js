@@ -7,7 +7,8 @@ import { THREE, bounds, lights, makeRenderer, parseGLB } from './viewer.js';
 const ORDER = [1, 2, 3, 8, 0, 4, 7, 6, 5]; // grid cells, row by row: the origin in the centre, variants clockwise
 const MARK_TEXT = { '++': '++', '+': '+', '-': '−', '--': '−−' };
 const canvas = document.getElementById('evo-canvas');
-const renderer = makeRenderer(canvas, { alpha: true });
+// no multisampling: nine viewports a frame, and without a GPU (SwiftShader) every sample is the CPU's
+const renderer = makeRenderer(canvas, { alpha: true, antialias: false });
 renderer.setScissorTest(true);
 const camera = new THREE.PerspectiveCamera(30, 1, 0.01, 100);
 const background = new THREE.Color(0xe4e8ee);
@@ -71,17 +72,22 @@ function draw() {
   }
 }
 
+// While an operation is under way the views hold still: the old generation is about to go, and without a GPU
+// each frame of nine viewports costs the CPU that the server on the same machine is working with.
 let last = performance.now();
 function frame(now) {
-  if (state.spin) state.yaw += (now - last) * 0.0004;
+  if (!state.busy) {
+    if (state.spin) state.yaw += Math.min(now - last, 100) * 0.0004;
+    draw();
+  }
   last = now;
-  draw();
   requestAnimationFrame(frame);
 }
 
 // -- a generation -----------------------------------------------------------------------------------------------
-async function loadMeshes(g) {
+async function loadMeshes(g, phases) {
   const buffer = await bytes(`/api/evolution/sessions/${state.session.id}/generations/${g}/meshes`);
+  phases.fetched = performance.now();
   const headerLength = new DataView(buffer).getUint32(0, true);
   const header = JSON.parse(new TextDecoder().decode(new Uint8Array(buffer, 4, headerLength)));
   let offset = 4 + headerLength;
@@ -89,14 +95,16 @@ async function loadMeshes(g) {
   return Promise.all(parts.map(async ([n, part]) => [n, await parseGLB(part)]));
 }
 
-async function show(generation, { clicked } = {}) {
+async function show(generation, { clicked, operated } = {}) {
   const token = ++state.loading;
   state.generation = generation;
   state.selected = []; state.focus = null; state.marks.clear();
   document.getElementById('gen-label').textContent = `generation ${generation.number} (${generation.operator}), rate ${generation.rate.toFixed(2)}`;
   document.getElementById('rate').value = generation.rate; document.getElementById('rate-value').textContent = generation.rate.toFixed(1);
   drawCells();
-  const meshes = await loadMeshes(generation.number);
+  const phases = { start: clicked || performance.now(), operated: operated || clicked || performance.now() };
+  const meshes = await loadMeshes(generation.number, phases);
+  phases.parsed = performance.now();
   if (token !== state.loading) return;
   for (const s of state.scenes.values()) s.traverse((o) => { if (o.geometry) o.geometry.dispose(); });
   state.scenes.clear();
@@ -105,10 +113,16 @@ async function show(generation, { clicked } = {}) {
   const origin = meshes.find(([n]) => n === 0);
   if (origin) state.fit = bounds(origin[1]);
   draw();
+  phases.drawn = performance.now();
   await new Promise((resolve) => requestAnimationFrame(resolve));
   document.body.dataset.rendered = `${generation.number}:${state.scenes.size}`;
   document.body.dataset.renders = String(Number(document.body.dataset.renders || 0) + 1);
-  if (clicked) window.loomEvo.timings.push({ generation: generation.number, ms: performance.now() - clicked });
+  if (clicked) {
+    const now = performance.now();
+    window.loomEvo.timings.push({ generation: generation.number, ms: now - clicked, operation: phases.operated - clicked,
+      meshes: phases.fetched - phases.operated, parse: phases.parsed - phases.fetched, draw: phases.drawn - phases.parsed,
+      frame: now - phases.drawn });
+  }
   if (!generation.members.every((m) => m.verdict)) checkVerdicts(generation.number);
   loadLineage();
 }
@@ -194,7 +208,7 @@ async function operate(op, body) {
       document.body.dataset.committed = String(r.revision);
       return;
     }
-    await show(r.generation, { clicked });
+    await show(r.generation, { clicked, operated: performance.now() });
   } catch (e) {
     message(e.field ? `${e.message}` : e.message, 'error');
   } finally { state.busy = false; }

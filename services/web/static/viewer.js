@@ -97,8 +97,8 @@ export function eachMesh(object, fn) {
   object.traverse((o) => { if (o.isMesh) fn(o); });
 }
 
-export function makeRenderer(canvas, { alpha = false } = {}) {
-  const renderer = new THREE.WebGLRenderer({ canvas, antialias: true, alpha, preserveDrawingBuffer: true });
+export function makeRenderer(canvas, { alpha = false, antialias = true, preserveDrawingBuffer = true } = {}) {
+  const renderer = new THREE.WebGLRenderer({ canvas, antialias, alpha, preserveDrawingBuffer });
   renderer.setPixelRatio(Math.min(window.devicePixelRatio || 1, 2));
   renderer.localClippingEnabled = true;
   return renderer;
