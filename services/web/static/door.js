@@ -30,13 +30,24 @@ function frame() {
   requestAnimationFrame(frame);
 }
 
+const xrays = new Map();
+function xrayOf(material) {
+  if (!xrays.has(material)) {
+    const see = material.clone();
+    Object.assign(see, { transparent: true, opacity: 0.3, depthWrite: false });
+    xrays.set(material, see);
+  }
+  return xrays.get(material);
+}
+
 function clipping() { return document.getElementById('section').checked ? [section] : []; }
 
 function applyMaterials() {
   const useZebra = document.getElementById('zebra').checked;
+  const xray = document.getElementById('xray').checked;
   const planes = clipping();
   if (state.door) eachMesh(state.door, (m) => {
-    m.material = useZebra ? zebra : state.originals.get(m);
+    m.material = useZebra ? zebra : xray ? xrayOf(state.originals.get(m)) : state.originals.get(m);
     m.material.clippingPlanes = planes;
     m.material.needsUpdate = true;
   });
@@ -127,7 +138,7 @@ async function main() {
   setView('side');
   frame();
   document.querySelectorAll('[data-view]').forEach((b) => b.addEventListener('click', () => setView(b.dataset.view)));
-  for (const id of ['zebra', 'glass']) document.getElementById(id).addEventListener('change', applyMaterials);
+  for (const id of ['zebra', 'glass', 'xray']) document.getElementById(id).addEventListener('change', applyMaterials);
   for (const id of ['section', 'section-axis', 'section-at']) document.getElementById(id).addEventListener('input', placeSection);
   document.getElementById('rev-a').addEventListener('change', (e) => loadDoor(e.target.value || null).catch((x) => message(x.message, 'error')));
   document.getElementById('rev-b').addEventListener('change', (e) => setOverlay(e.target.value || null).catch((x) => message(x.message, 'error')));

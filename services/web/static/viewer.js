@@ -13,15 +13,17 @@ export function parseGLB(buffer) {
   return new Promise((resolve, reject) => gltf.parse(buffer, '', (g) => resolve(g.scene), reject));
 }
 
-// An STL (it has no unit or frame of its own; CAD writes millimetres, Z up) as a mesh in glTF's frame: metres,
-// Y up.
+// Loom's model frame (the automotive body frame: x rearward, y outboard, z up) to glTF's (Y up, the front of an
+// asset facing +Z), as Loom's GLB writer turns it (docs/meshes.md): glTF X = -x, Y = z, Z = y, a proper rotation.
+export const GLTF_FROM_MODEL = new THREE.Matrix4().set(-1, 0, 0, 0, 0, 0, 1, 0, 0, 1, 0, 0, 0, 0, 0, 1);
+
+// An STL (it has no unit or frame of its own; Loom's CAD writes millimetres in the model frame) as a mesh in
+// glTF's frame and unit, metres, so that it sits where the GLBs are.
 export function parseSTL(buffer, material, metresPerUnit = 0.001) {
   const geometry = stl.parse(buffer);
+  geometry.applyMatrix4(new THREE.Matrix4().makeScale(metresPerUnit, metresPerUnit, metresPerUnit).premultiply(GLTF_FROM_MODEL));
   geometry.computeVertexNormals();
-  const mesh = new THREE.Mesh(geometry, material);
-  mesh.rotation.x = -Math.PI / 2;
-  mesh.scale.setScalar(metresPerUnit);
-  return mesh;
+  return new THREE.Mesh(geometry, material);
 }
 
 export function lights(scene) {
@@ -41,7 +43,8 @@ export function bounds(object) {
   return { box, size, center, radius: Math.max(size.length() / 2, 1e-6) };
 }
 
-// Standard views in glTF's frame (Y up): side looks along -Z, front along -X, top down -Y.
+// Standard views in glTF's frame (Y up): side from +Z (the door's outside), front from +X (the car's front), top
+// from +Y.
 export const VIEWS = {
   side: new THREE.Vector3(0, 0, 1),
   front: new THREE.Vector3(1, 0, 0),
