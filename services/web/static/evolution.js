@@ -14,7 +14,7 @@ const camera = new THREE.PerspectiveCamera(30, 1, 0.01, 100);
 const background = new THREE.Color(0xe4e8ee);
 const state = {
   session: null, generation: null, scenes: new Map(), cells: new Map(), selected: [], focus: null,
-  marks: new Map(), yaw: 0.5, pitch: 0.25, spin: true, fit: null, busy: false, thumbs: new Map(), loading: 0,
+  marks: new Map(), yaw: 0.35, pitch: 0.15, spin: true, fit: null, busy: false, thumbs: new Map(), loading: 0,
 };
 // what the tests and benchmarks/bench_web.py read: click-to-render times, the session, one frame on demand
 window.loomEvo = { timings: [], session: () => state.session && state.session.id, draw: () => draw() };
@@ -43,7 +43,7 @@ function buildGrid() {
 function placeCamera() {
   if (!state.fit) return;
   const { center, radius } = state.fit;
-  const d = radius / Math.sin((camera.fov * Math.PI) / 360) * 0.8;
+  const d = radius / Math.sin((camera.fov * Math.PI) / 360) * 1.02;
   camera.position.set(center.x + d * Math.sin(state.yaw) * Math.cos(state.pitch), center.y + d * Math.sin(state.pitch),
     center.z + d * Math.cos(state.yaw) * Math.cos(state.pitch));
   camera.near = d / 100; camera.far = d * 10;
