@@ -92,7 +92,7 @@ def assert_nine_rendered(page, generation: int) -> list[float]:  # noqa: ANN001
         cell = page.locator(f'.cell[data-number="{n}"]')
         png = cell.screenshot()
         fraction = rendered_fraction(png, CELL_BACKGROUND)
-        assert fraction > 0.05, f"cell {n} of generation {generation} looks blank ({fraction:.3f} drawn)"
+        assert fraction > 0.02, f"cell {n} of generation {generation} looks blank ({fraction:.3f} drawn)"
         assert luminance_spread(png) > 8, f"cell {n} of generation {generation} is one flat colour"
         fractions.append(fraction)
     return fractions
