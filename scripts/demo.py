@@ -101,7 +101,7 @@ def main() -> int:
             if f.is_file():
                 console.print(f"  {f.name:32s} {f.stat().st_size / 1024:8.1f} kB")
         console.print(f"the workbench in the browser: {url}" + ("" if args.keep else
-                      " (stopped with the project; `make demo` with --keep, or `loom web`, leaves it up)"))
+                      " (stopped with the project; `scripts/demo.py --keep` leaves both up)"))
     finally:
         if not args.keep:
             loom("down", check=False)
