@@ -4,6 +4,7 @@
     loom evolve start GENES.yaml         a new session; prints generation 0
     loom evolve mutate | rank 3+ 5- | select 4 | mate 2 7 | undo [G]
     loom evolve check | commit 4 | sheet -o sheet.png | lineage | show | sessions
+    loom evolve lock beltline_wedge | unlock beltline_wedge   keep genes or groups as they are
     loom evolve stop                     stop the background service
     loom evolve                          an interactive loop of the same commands
 
@@ -318,6 +319,20 @@ def cmd_check(args) -> int:  # noqa: ANN001
     return 0
 
 
+def cmd_lock(args) -> int:  # noqa: ANN001
+    from . import _show
+
+    names = list(args.names)
+    unlock = args.evolve_command == "unlock"
+    s = _with_session(args, lambda c, sid: c.lock(sid, [] if unlock else names, unlock=names if unlock else []))
+    if args.json:
+        _show.print_json({"session": s.session_id, "locked": list(s.locked_genes)})
+    else:
+        what = ", ".join(s.locked_genes) if s.locked_genes else "nothing"
+        _show.console.print(f"{'unlocked' if unlock else 'locked'} {', '.join(names)}; locked now: {what}")
+    return 0
+
+
 def cmd_commit(args) -> int:  # noqa: ANN001
     from . import _show
 
@@ -375,6 +390,7 @@ def cmd_lineage(args) -> int:  # noqa: ANN001
 # -- the interactive loop -------------------------------------------------------------------------------------------
 HELP = """commands: start GENES [--seed N] | mutate [--rate R] | rate R | rank 3+ 5- ... | select N
           mate 2 7 [--average] [--weights 2,1] | undo [G] | check | commit N | sheet [-o FILE]
+          lock GENE|GROUP ... | unlock GENE|GROUP ...
           lineage [-o FILE] | show | sessions | help | quit      (arrow keys edit and recall lines)"""
 #: The interactive loop's history, in the run folder; kept across sessions.
 HISTORY_FILE = "evolve_history"
@@ -472,7 +488,7 @@ def _add_start(sub) -> None:  # noqa: ANN001
     s.add_argument("genes", help="the gene spec, e.g. examples/door/genes.yaml")
     s.add_argument("--seed", type=int, default=None, help="default: a random one (printed)")
     s.add_argument("--rate", type=float, default=None, help="the mutation rate of generation 0 (default 1)")
-    s.add_argument("--count", type=int, default=None, help="variants a generation, 1 to 8 (default 8)")
+    s.add_argument("--count", type=int, default=None, help="variants a generation, 1 to 24 (default 8; the sheet grows to 4 x 4, 5 x 5)")
     s.add_argument("--check", action="store_true", help="check every new generation by dry runs as it is made")
     s.add_argument("--author", default="cli")
     s.add_argument("--json", action="store_true", help="machine-readable output")
@@ -488,7 +504,7 @@ def _add_operations(sub) -> None:  # noqa: ANN001
     def gen_opts(p: argparse.ArgumentParser, *, count: bool = True) -> None:
         p.add_argument("--rate", type=float, default=None, help="the mutation rate (kept for later generations)")
         if count:
-            p.add_argument("--count", type=int, default=None, help="variants, 1 to 8 (default 8)")
+            p.add_argument("--count", type=int, default=None, help="variants, 1 to 24 (default 8)")
 
     p = add("mutate", cmd_mutate, "a new generation of mutants around the origin")
     gen_opts(p)
@@ -504,7 +520,7 @@ def _add_operations(sub) -> None:  # noqa: ANN001
     p.add_argument("--average", action="store_true", help="weighted averaging: one child")
     p.add_argument("--weights", default="", help="weights of the parents, comma-separated (implies --average)")
     p.add_argument("--by-gene", action="store_true", help="random selection per gene instead of per group")
-    p.add_argument("--count", type=int, default=None, help="children of random selection, 1 to 8 (default 8)")
+    p.add_argument("--count", type=int, default=None, help="children of random selection, 1 to 24 (default 8)")
     p = add("undo", cmd_undo, "back to the head's parent generation, or to generation G")
     p.add_argument("generation", type=int, nargs="?", default=None)
     p = add("check", cmd_check, "the network's verdicts on a generation, by dry runs")
@@ -520,6 +536,10 @@ def _add_operations(sub) -> None:  # noqa: ANN001
     p.add_argument("--check", action="store_true", help="check verdicts first, so every label has them")
     p = add("lineage", cmd_lineage, "the session's tree of generations (and -o a PNG drawing of it)")
     p.add_argument("-o", "--output", default="")
+    for name, verb in (("lock", "lock genes or groups (by name, path or group): every operator keeps them as "
+                                "they are"), ("unlock", "unlock genes or groups locked before")):
+        p = add(name, cmd_lock, verb)
+        p.add_argument("names", nargs="+", metavar="GENE|GROUP")
     p = add("show", cmd_show, "a generation: its variants, parents and verdicts")
     p.add_argument("--generation", type=int, default=None)
     add("sessions", cmd_sessions, "every session the service keeps")

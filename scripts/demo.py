@@ -9,7 +9,10 @@
 3. writes what people would rather look at into out/demo/: the door before and
    after (PNG), the graph of models (PNG), the door surface (STEP, GLB, STL) and the
    glass subsystem (STEP, STL) of both revisions;
-4. prints a table of what changed, and stops the project (``--keep`` leaves it up).
+4. evolves the door: ``loom evolve serve``, a session over examples/door/genes.yaml (the
+   styling handles and the free lattice nodes) at rate 2.5 with a fixed seed, and its
+   generation 0 as a 3 x 3 contact sheet, out/demo/evolution_sheet.png;
+5. prints a table of what changed, and stops the project (``--keep`` leaves it up).
 
 Everything goes through the ``loom`` command and the client SDK, as a user's own
 script would.
@@ -27,6 +30,10 @@ ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "out" / "demo"
 PROJECT = ROOT / "examples" / "door" / "project.yaml"
 SCENARIO = ROOT / "scenarios" / "b_pillar.yaml"
+GENES = ROOT / "examples" / "door" / "genes.yaml"
+#: The demo's evolution session: its seed and rate (tests/unit/test_evolution_designers.py checks this sheet's
+#: thumbnails differ visibly).
+EVOLUTION_SEED, EVOLUTION_RATE = 2, 2.5
 FILES = {  # parameter -> file name stem
     "form.surface_step": "door_surface.step",
     "form.mesh_glb": "door_surface.glb",
@@ -85,6 +92,12 @@ def main() -> int:
                 (OUT / f"{stem}_after.{ext}").write_bytes(after[path].data)
             shown_before, shown_after = client.get(SHOWN, revision=1), client.get(SHOWN)
             units = {p: client.describe().spec(p).unit for p in SHOWN}
+        loom("evolve", "serve", "--state-dir", str(OUT / "evolution"))
+        try:
+            loom("evolve", "start", str(GENES), "--seed", str(EVOLUTION_SEED), "--rate", str(EVOLUTION_RATE))
+            loom("evolve", "sheet", "-o", str(OUT / "evolution_sheet.png"))
+        finally:
+            loom("evolve", "stop", check=False)
         table = Table(title=f"the B-pillar change, revision 1 → {head}", title_justify="left")
         for col in ("parameter", "before", "after"):
             table.add_column(col)

@@ -2,7 +2,7 @@
 # which is priced; the surface is also scored for occupant ergonomics.
 name: door
 models:
-  form: {run: "loom.models.form:DoorForm"}
+  form: {run: "loom.models.form:DoorForm", options: {lattice_shape: [5, 2, 3]}}   # 3 node rows: sill, beltline, roof rail
   glass: {run: "loom.models.glass:GlassSubsystem", replicas: 2}   # CadQuery holds the GIL: two processes build side by side
   cost: {run: "loom.models.cost:DoorGlassCost", options: {}}   # options: {regulators: [{name, rating, price}]}
   ergonomics: {run: "loom.models.ergonomics:Ergonomics"}

@@ -7,7 +7,7 @@
   :func:`mate_average`: pure functions of numpy arrays.
 - :mod:`._session` — :class:`Session`: a seeded tree of generations of
   :class:`Variant` s, each keeping its parents, operator and settings; undo.
-- :mod:`._phenotype` — phenotypes through an in-process DoorForm (one GEMM a
+- :mod:`._phenotype` — phenotypes of any model with BLOB outputs, and a DoorForm fast path (one GEMM a
   generation, GLB meshes), the contact sheet and the lineage drawing.
 - :mod:`._workbench` — :class:`Workbench`: sessions driven through the
   :class:`Network` (dry runs, commits) and :class:`SessionStore` ports.
@@ -15,14 +15,15 @@
 See docs/evolution.md.
 """
 
-from ._operators import mate_average, mate_select, mutate, steer
-from ._phenotype import FormPhenotype, contact_sheet, lineage_png, verdict_label
+from ._operators import mate_average, mate_select, mutate, reflect, steer
+from ._phenotype import FormPhenotype, ModelPhenotype, contact_sheet, lineage_png, sheet_side, verdict_label
 from ._session import (
     DEFAULT_COUNT,
     DEFAULT_MOMENTUM,
     DEFAULT_RATE,
     MAX_COUNT,
     Generation,
+    ResamplesExhausted,
     Session,
     Variant,
     Verdict,
@@ -45,7 +46,9 @@ __all__ = [
     "GeneSpec",
     "Generation",
     "Network",
+    "ModelPhenotype",
     "Phenotype",
+    "ResamplesExhausted",
     "Session",
     "SessionStore",
     "Variant",
@@ -59,6 +62,8 @@ __all__ = [
     "mate_select",
     "mutate",
     "parse_gene_path",
+    "reflect",
+    "sheet_side",
     "spec_from_dict",
     "steer",
     "verdict_label",

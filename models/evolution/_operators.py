@@ -6,7 +6,9 @@ passed in, so a seeded generator gives the same variants.
 
 - :func:`mutate`: ``V_mut = V_state + rate * rand * V_scale``, ``rand`` uniform in
   [-1, 1] per drawing unit (a gene, or a whole group), times each gene's sign,
-  clipped to each gene's tolerance bounds.
+  reflected into each gene's tolerance bounds (:func:`reflect`): a step that would
+  leave the bounds folds back from them instead of stopping on them, so a high rate
+  spreads the genes over their range rather than piling them up on its ends.
 - :func:`steer`: ``V_dir = B * V_dir + sum_i A_i (V_mut_i - V_state)``; the next
   centre is ``V_state + V_dir``, clipped to the bounds.
 - :func:`mate_select`: each drawing unit of a child from one randomly chosen parent.
@@ -30,21 +32,56 @@ def _units(size: int, units: np.ndarray | None) -> tuple[np.ndarray, int]:
     return idx, int(idx.max()) + 1 if size else 0
 
 
+def reflect(x: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """``x`` folded into [lower, upper] by reflection at the bounds (elementwise).
+
+    With w = upper - lower and y = (x - lower) mod 2w, the result is lower + y for
+    y <= w and lower + 2w - y beyond: a point inside is unchanged, one a distance d
+    past a bound comes back d inside it (several times over for long steps).  A
+    gene with w = 0 is its bound.  The fold is odd about the middle of the range,
+    so genes with mirrored bounds stay mirror images.
+    """
+    x = np.asarray(x, dtype=float)
+    lo = np.broadcast_to(np.asarray(lower, dtype=float), x.shape)
+    hi = np.broadcast_to(np.asarray(upper, dtype=float), x.shape)
+    w = hi - lo
+    inside = (x >= lo) & (x <= hi)
+    if inside.all():
+        return x.copy()
+    out = np.where(inside, x, lo)
+    fold = ~inside & (w > 0)
+    mid, half = 0.5 * (lo[fold] + hi[fold]), 0.5 * w[fold]
+    # the offset u from the middle folded by a triangle wave of period 4 half, computed on |u| so that it is
+    # exactly odd in u (mirrored genes stay exact mirror images)
+    u = x[fold] - mid
+    a = np.abs(u)
+    folded = np.abs(np.mod(a + half, 4.0 * half) - 2.0 * half) - half  # -a for a <= half
+    out[fold] = np.clip(mid - np.sign(u) * folded, lo[fold], hi[fold])
+    return out
+
+
 def mutate(centre: np.ndarray, scale: np.ndarray, lower: np.ndarray, upper: np.ndarray, *, rate: float,
            rng: np.random.Generator, count: int, units: np.ndarray | None = None,
-           sign: np.ndarray | None = None) -> np.ndarray:
+           sign: np.ndarray | None = None, locked: np.ndarray | None = None) -> np.ndarray:
     """``count`` mutants (count, G) of ``centre`` (G,).
 
     ``units[g]`` is the drawing unit of gene g (genes of a group share one);
     ``sign[g]`` (±1) multiplies the unit's draw for gene g, which keeps mirrored
-    genes mirrored.  Each mutant is clipped to [lower, upper].
+    genes mirrored.  Each mutant is reflected into [lower, upper] (:func:`reflect`);
+    where ``centre + rate * rand * scale`` lies inside the bounds that is Eq 3-1
+    exactly.  Genes where ``locked`` (bool, G) is true keep the centre's value.
+    The draws are made for every unit whatever is locked, so locking a gene does
+    not change the others' variants.
     """
     c = np.asarray(centre, dtype=float)
     idx, n_units = _units(c.size, units)
     r = rng.uniform(-1.0, 1.0, size=(count, n_units))[:, idx]
     if sign is not None:
         r = r * np.asarray(sign, dtype=float)
-    return np.clip(c[None, :] + rate * r * np.asarray(scale, dtype=float)[None, :], lower, upper)
+    out = reflect(c[None, :] + rate * r * np.asarray(scale, dtype=float)[None, :], lower, upper)
+    if locked is not None and np.any(locked):
+        out[:, np.asarray(locked, dtype=bool)] = c[np.asarray(locked, dtype=bool)]
+    return out
 
 
 def steer(state: np.ndarray, direction: np.ndarray, variants: np.ndarray, weights: Sequence[float], *,

@@ -1,10 +1,13 @@
-"""Phenotypes: gene vectors expressed as door surfaces, in this process, a generation at once.
+"""Phenotypes: gene vectors expressed by the spec's phenotype model, in this process, a generation at once.
 
-The form model (:class:`loom.models.form.DoorForm`) evaluates every variant of a
-generation with one GEMM (``DoorForm.sample_batch``); the meshes are GLB, one per
-variant, built with trimesh's ``process=False``.  The pictures — the contact
-sheet of a generation and the drawing of a session's lineage — import matplotlib
-(Agg) inside the functions.
+A model **publishes a phenotype** when its interface has BLOB outputs (typed
+artifacts: a media type and bytes).  :class:`ModelPhenotype` expresses any such
+model by evaluating an in-process instance for each variant and keeping its blobs.
+The form model (:class:`loom.models.form.DoorForm`) has a fast path,
+:class:`FormPhenotype`: every variant of a generation with one GEMM
+(``DoorForm.sample_batch``) and a GLB per variant written directly.  The pictures
+— the contact sheet of a generation and the drawing of a session's lineage —
+import matplotlib (Agg) inside the functions.
 """
 
 from __future__ import annotations
@@ -25,8 +28,83 @@ FORM_INPUTS = ("lattice", "b_pillar_scale", "shape", "bevel_radius")
 GLB_MEDIA_TYPE = "model/gltf-binary"
 
 
+def load_model(run: str, options: Mapping[str, Any] | None = None) -> Any:
+    """An instance of the model class named ``"package.module:Class"``; ValidationError naming what failed."""
+    import importlib
+
+    from loom import Model
+    from loom._exceptions import ValidationError
+
+    module_name, sep, attr = run.partition(":")
+    if not sep or not module_name or not attr:
+        raise ValidationError([f"{run!r}: a model class is named as 'package.module:Class'"])
+    try:
+        cls = getattr(importlib.import_module(module_name), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ValidationError([f"{run}: cannot be loaded in the evolution service's process ({exc})"]) from exc
+    if not (isinstance(cls, type) and issubclass(cls, Model)):
+        raise ValidationError([f"{run}: {attr} is not a loom.Model subclass"])
+    return cls(**dict(options or {}))
+
+
+def artifact_outputs(interface: Any) -> dict[str, str]:
+    """{output name: media type} of a model's BLOB outputs: the artifacts its phenotype is made of."""
+    from loom import ValueType
+
+    return {p.name: p.media_type for p in interface.outputs if p.type is ValueType.BLOB}
+
+
+class ModelPhenotype:
+    """Expresses a session's gene vectors through an in-process instance of any model that publishes a
+    phenotype (BLOB outputs): one evaluation per variant, the blobs of the media types asked for."""
+
+    def __init__(self, model: str, instance: Any) -> None:
+        self.model = model
+        self.instance = instance
+        self.outputs = artifact_outputs(instance.interface)
+        if not self.outputs:
+            from loom._exceptions import ValidationError
+
+            raise ValidationError([f"phenotype model {model}: publishes no phenotype (it has no BLOB outputs, "
+                                   f"the typed artifacts a phenotype is made of)"])
+
+    @property
+    def media_types(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(self.outputs.values()))
+
+    def input_paths(self) -> list[str]:
+        return [f"{self.model}.{p.name}" for p in self.instance.interface.inputs]
+
+    def inputs(self, session: Session, genes: np.ndarray) -> dict[str, Any]:
+        out = {p.name: session.base[f"{self.model}.{p.name}"] for p in self.instance.interface.inputs
+               if f"{self.model}.{p.name}" in session.base}
+        for path, value in session.values(genes).items():
+            model, param = split_path(path)
+            if model == self.model:
+                out[param] = value
+        return out
+
+    def artifacts(self, session: Session, variants: Sequence[Variant], media_types: Sequence[str]) -> list[tuple]:
+        from loom._exceptions import LoomError
+
+        names = [n for n, m in self.outputs.items() if m in media_types]
+        evaluate = getattr(self.instance, "evaluate_outputs", None)
+        out = []
+        for v in variants:
+            try:
+                result = (evaluate(self.inputs(session, v.genes), names) if evaluate is not None
+                          else self.instance.evaluate(self.inputs(session, v.genes)))
+            except LoomError:
+                out.append(())  # a variant the model cannot express (its verdict says why) has no artifacts
+                continue
+            out.append(tuple(result[n] for n in names if n in result))
+        return out
+
+
 class FormPhenotype:
     """Expresses a session's gene vectors through an in-process DoorForm named ``model`` in the project."""
+
+    media_types = (GLB_MEDIA_TYPE,)
 
     def __init__(self, model: str = "form", *, lattice_shape: Sequence[int] = (5, 2, 2)) -> None:
         from loom.models.form import DoorForm
@@ -34,6 +112,17 @@ class FormPhenotype:
         self.model = model
         self.form = DoorForm(lattice_shape=tuple(int(n) for n in lattice_shape))
         self._indices: tuple[Any, bytes, int] | None = None
+
+    def input_paths(self) -> list[str]:
+        return [f"{self.model}.{p}" for p in FORM_INPUTS]
+
+    def artifacts(self, session: Session, variants: Sequence[Variant], media_types: Sequence[str]) -> list[tuple]:
+        from loom import Blob
+
+        if GLB_MEDIA_TYPE not in media_types:
+            return [() for _ in variants]
+        glbs = self.meshes(session, self.samples(session, variants), [v.id for v in variants])
+        return [(Blob(GLB_MEDIA_TYPE, g),) for g in glbs]
 
     def inputs(self, session: Session, genes: np.ndarray) -> dict[str, Any]:
         """The form model's inputs for a gene vector: the session's starting values with the genes applied."""
@@ -46,18 +135,20 @@ class FormPhenotype:
         return out
 
     def samples(self, session: Session, variants: Sequence[Variant]) -> np.ndarray:
-        """Sampled surfaces (B, R, R, 3) of the variants: one GEMM per distinct (shape, bevel, bone scale)."""
+        """Sampled surfaces (B, R, R, 3) of the variants: one GEMM per distinct (shape, bevel), each variant with
+        its own bone scale (``DoorForm.sample_variants``)."""
         inputs = [self.inputs(session, v.genes) for v in variants]
         spec = self.form.interface
-        keys = [(str(i.get("shape", spec["shape"].default)), float(i.get("bevel_radius", spec["bevel_radius"].default)),
-                 float(i.get("b_pillar_scale", spec["b_pillar_scale"].default))) for i in inputs]
+        keys = [(str(i.get("shape", spec["shape"].default)), float(i.get("bevel_radius", spec["bevel_radius"].default)))
+                for i in inputs]
+        scales = np.array([float(i.get("b_pillar_scale", spec["b_pillar_scale"].default)) for i in inputs])
         r = self.form.resolution
         out = np.empty((len(variants), r, r, 3))
+        default = np.asarray(spec["lattice"].default, dtype=float)
         for key in dict.fromkeys(keys):
             rows = [k for k, kk in enumerate(keys) if kk == key]
-            lattices = np.array([np.asarray(inputs[k].get("lattice", spec["lattice"].default), dtype=float).ravel()
-                                 for k in rows])
-            out[rows] = self.form.sample_batch(lattices, shape=key[0], bevel_radius=key[1], b_pillar_scale=key[2])
+            lattices = np.array([np.asarray(inputs[k].get("lattice", default), dtype=float).ravel() for k in rows])
+            out[rows] = self.form.sample_variants(lattices, scales[rows], shape=key[0], bevel_radius=key[1])
         return out
 
     def faces(self, session: Session) -> np.ndarray:
@@ -148,20 +239,51 @@ def verdict_label(variant: Variant, spec_verdicts: Sequence[str]) -> str:
     return "\n".join(lines)
 
 
+def sheet_side(variants: int) -> int:
+    """Cells a side of the contact sheet of ``variants`` variants and the origin: 3 up to 8, 4 up to 15, 5 up to 24."""
+    side = 3
+    while side * side < variants + 1:
+        side += 1
+    return side
+
+
 def contact_sheet(phenotype: FormPhenotype, session: Session, generation: Generation,
                   path: str | os.PathLike[str]) -> str:
-    """A PNG of a generation: its origin at the centre of a 3 x 3 grid, its variants around it, labelled."""
+    """A PNG of a generation: its origin at the centre of a square grid (3 x 3 for up to 8 variants, 4 x 4 up to
+    15, 5 x 5 up to 24), its variants around it, labelled.  After mating the centre shows every parent."""
     from loom.models.form import render_grid
 
+    if not isinstance(phenotype, FormPhenotype):
+        from loom._exceptions import ValidationError
+
+        raise ValidationError([f"session {session.id}: the contact sheet draws sampled surfaces of a form model; "
+                               f"the phenotype model {phenotype.model} is expressed as artifacts only "
+                               f"(ExpressVariants)"])
     variants = generation.variants
-    cells = [*variants[:4], generation.origin, *variants[4:]]
-    origin_cell = min(4, len(variants))
-    grids = phenotype.samples(session, cells)
-    outlines = [phenotype.outline(session, v) for v in cells]
-    labels = [verdict_label(v, session.spec.verdicts) for v in cells]
+    side = sheet_side(len(variants))
+    centre_cell = min((side // 2) * side + side // 2, len(variants))
+    centre = generation.centre
+    cells: list[Any] = [*variants[:centre_cell], None, *variants[centre_cell:]]
+    members = [*variants, *centre]
+    grids = list(phenotype.samples(session, members))
+    outlines_all = [phenotype.outline(session, v) for v in members]
+    by_id = {id(v): (g, o) for v, g, o in zip(members, grids, outlines_all)}
+    forms: list[Any] = []
+    outlines: list[Any] = []
+    labels = []
+    for v in cells:
+        if v is None:
+            forms.append([by_id[id(c)][0] for c in centre] if len(centre) > 1 else by_id[id(centre[0])][0])
+            outlines.append([by_id[id(c)][1] for c in centre] if len(centre) > 1 else by_id[id(centre[0])][1])
+            labels.append(verdict_label(centre[0], session.spec.verdicts) if len(centre) == 1 else
+                          "parents " + " × ".join(c.id for c in centre))
+        else:
+            forms.append(by_id[id(v)][0])
+            outlines.append(by_id[id(v)][1])
+            labels.append(verdict_label(v, session.spec.verdicts))
     title = (f"session {session.id} — generation {generation.number} ({generation.operator}, "
              f"rate {generation.rate:g})")
-    return render_grid(list(grids), labels, path, rows=3, cols=3, title=title, origin=origin_cell,
+    return render_grid(forms, labels, path, rows=side, cols=side, title=title, origin=centre_cell,
                        outlines=outlines)
 
 

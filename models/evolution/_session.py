@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from loom._exceptions import NotFoundError, ValidationError
+from loom._exceptions import ConvergenceError, NotFoundError, ValidationError
 
 from . import _operators as ops
 from ._spec import GeneSpec, spec_from_dict
@@ -30,8 +30,10 @@ from ._spec import GeneSpec, spec_from_dict
 #: Defaults of the operations.
 DEFAULT_RATE = 1.0
 DEFAULT_COUNT = 8
-MAX_COUNT = 8
+MAX_COUNT = 24
 DEFAULT_MOMENTUM = 0.5
+#: Halvings of the steering step tried before the steered origin is left at the head's (constraints set).
+MAX_BACKOFFS = 6
 #: The operators a variant can come from.
 OPERATORS = ("start", "mutate", "steer", "select", "mate-random", "mate-average")
 
@@ -41,6 +43,12 @@ FORMAT = 2
 
 #: Checks a batch of gene vectors against the network: one Verdict each.
 Checker = Callable[[Sequence[np.ndarray]], list["Verdict"]]
+
+
+class ResamplesExhausted(ConvergenceError):
+    """``on_violation: resample``: some variants still break a constraint after ``max_resamples`` redraws."""
+
+    reason = "RESAMPLES_EXHAUSTED"
 
 
 @dataclass
@@ -138,17 +146,24 @@ class Generation:
     #: The mutation rate in force after this operation.
     rate: float
     created_at: float = field(default_factory=time.time)
+    #: After mating: every parent (the first is the origin), shown together at the centre; empty otherwise.
+    parents: list[Variant] = field(default_factory=list)
 
     @property
     def members(self) -> list[Variant]:
         """The origin, then the variants."""
         return [self.origin, *self.variants]
 
+    @property
+    def centre(self) -> list[Variant]:
+        """What the sheet shows at its centre: the origin, or after mating every parent."""
+        return list(self.parents) or [self.origin]
+
     def to_dict(self) -> dict[str, Any]:
         return {"number": self.number, "parent": self.parent, "operator": self.operator, "settings": self.settings,
                 "origin": self.origin.to_dict(), "variants": [v.to_dict() for v in self.variants],
                 "direction": self.direction.tolist(), "rate": self.rate, "created_at": self.created_at,
-                "format": FORMAT}
+                "format": FORMAT, **({"parents": [v.to_dict() for v in self.parents]} if self.parents else {})}
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Generation:
@@ -156,7 +171,8 @@ class Generation:
         return cls(int(d["number"]), int(d["parent"]), str(d["operator"]), dict(d["settings"]),
                    Variant.from_dict(d["origin"], legacy=legacy),
                    [Variant.from_dict(v, legacy=legacy) for v in d["variants"]],
-                   np.array(d["direction"], dtype=float), float(d["rate"]), float(d["created_at"]))
+                   np.array(d["direction"], dtype=float), float(d["rate"]), float(d["created_at"]),
+                   [Variant.from_dict(v, legacy=legacy) for v in d.get("parents", [])])
 
 
 @dataclass
@@ -175,6 +191,33 @@ class Session:
     created_at: float = field(default_factory=time.time)
     generations: list[Generation] = field(default_factory=list)
     head: int = -1
+    #: Positions of the locked genes: every operator leaves them at the head origin's values.
+    locked: tuple[int, ...] = ()
+
+    @property
+    def locked_mask(self) -> np.ndarray:
+        mask = np.zeros(self.spec.size, dtype=bool)
+        mask[list(self.locked)] = True
+        return mask
+
+    def lock(self, names: Sequence[str], *, unlock: Sequence[str] = ()) -> tuple[int, ...]:
+        """Lock the genes or groups ``names`` and unlock those of ``unlock``; the locked positions after."""
+        add, remove = self.spec.resolve(list(names)), self.spec.resolve(list(unlock))
+        self.locked = tuple(sorted((set(self.locked) | set(add)) - set(remove)))
+        return self.locked
+
+    @property
+    def locked_names(self) -> list[str]:
+        return [self.spec.genes[k].path for k in self.locked]
+
+    def _hold(self, genes: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """``genes`` (G,) or (n, G) with the locked genes set to ``reference``'s."""
+        if not self.locked:
+            return genes
+        out = np.array(genes, dtype=float, copy=True)
+        idx = list(self.locked)
+        out[..., idx] = np.asarray(reference, dtype=float)[idx]
+        return out
 
     # -- reading -------------------------------------------------------------------
     @property
@@ -211,7 +254,11 @@ class Session:
         return np.random.default_rng([self.seed, number])
 
     def values(self, genes: np.ndarray) -> dict[str, Any]:
-        """The parameter values a gene vector stands for: {"model.parameter": value}, arrays whole."""
+        """The parameter values a gene vector stands for: {"model.parameter": value}, arrays whole.
+
+        Plain genes are written into their elements, then each styling handle adds its
+        weights times its value to the elements it moves; the spec's ``set`` values come last.
+        """
         g = np.asarray(genes, dtype=float)
         out: dict[str, Any] = {}
         for path, (pos, index) in self.spec.layout.items():
@@ -221,12 +268,23 @@ class Session:
                 out[path] = arr
             else:
                 out[path] = float(g[pos[-1]])
+        for path, (pos, index, weights) in self.spec.handle_layout.items():
+            if path not in out:
+                out[path] = np.array(self.base[path], dtype=float) if index else float(self.base[path])
+            if index:
+                np.add.at(out[path], index, g[pos] * weights)
+            else:
+                out[path] = float(out[path] + np.sum(g[pos] * weights))
+        out.update(self.spec.set_values)
         return out
 
     def start_genes(self) -> np.ndarray:
-        """The gene vector of the starting values."""
+        """The gene vector of the starting values (a styling handle starts at 0)."""
         out = []
         for g in self.spec.genes:
+            if g.is_handle:
+                out.append(0.0)
+                continue
             v = self.base[g.parameter]
             out.append(float(np.asarray(v, dtype=float)[g.index]) if g.index else float(v))
         return np.array(out, dtype=float)
@@ -250,9 +308,11 @@ class Session:
         rng = self.rng(number)
         settings = {"rate": rate, "count": count}
 
+        locked = self.locked_mask
+
         def draw(n: int) -> np.ndarray:
             return ops.mutate(centre, spec.scale, spec.lower, spec.upper, rate=rate, rng=rng, count=n,
-                              units=spec.group_index, sign=spec.sign)
+                              units=spec.group_index, sign=spec.sign, locked=locked)
 
         genes = draw(count)
         variants = [Variant(number, k + 1, genes[k], "mutate", (parent,), settings) for k in range(count)]
@@ -261,7 +321,8 @@ class Session:
 
     def _verdicts(self, variants: list[Variant], check: Checker | None,
                   redraw: Callable[[], np.ndarray] | None) -> None:
-        """Check variants; with ``resample``, redraw those that break a constraint (up to max_resamples)."""
+        """Check variants; with ``resample``, redraw those that fail (up to max_resamples each, a batch of dry
+        runs a round); ResamplesExhausted, and no generation, if any still fails then."""
         if check is None:
             return
         for v, verdict in zip(variants, check([v.genes for v in variants])):
@@ -277,6 +338,15 @@ class Session:
                 v.resamples += 1
             for v, verdict in zip(bad, check([v.genes for v in bad])):
                 v.verdict = verdict
+        bad = [v for v in variants if v.verdict is not None and not v.verdict.ok]
+        if bad:
+            why = "; ".join(f"{v.id}: {v.verdict.error[:80] or ', '.join(v.verdict.broken)}"
+                            for v in bad[:4] if v.verdict is not None)
+            raise ResamplesExhausted(
+                f"session {self.id}: {len(bad)} of {len(variants)} variants still fail after "
+                f"{self.spec.max_resamples} resamples each (on_violation: resample), so no generation was made: "
+                f"{why}{' ...' if len(bad) > 4 else ''}; lower the rate, relax the constraints or raise "
+                f"max_resamples", metadata={"failing": str(len(bad)), "variants": str(len(variants))})
 
     def _add(self, gen: Generation, check: Checker | None) -> Generation:
         if check is not None and gen.origin.verdict is None:
@@ -316,12 +386,20 @@ class Session:
                                     head.direction.copy(), r), check)
 
     def steer(self, ranks: Sequence[tuple[int, float]], *, momentum: float | None = None, rate: float | None = None,
-              count: int | None = None, check: Checker | None = None) -> Generation:
+              count: int | None = None, check: Checker | None = None,
+              guard: Checker | None = None) -> Generation:
         """Rank the head generation and move on: V_dir = B V_dir + sum A_i (V_mut_i - V_state).
 
         ``ranks`` pairs a variant number of the head generation with its A_i
         (> 0 liked, < 0 disliked).  The next generation is centred on
-        clip(V_state + V_dir), with ``count`` mutants around it.
+        clip(V_state + V_dir), with ``count`` mutants around it.  Locked genes take
+        no step (their V_dir is 0).
+
+        With ``guard`` (the workbench passes it when the spec has constraints) the
+        steered origin is checked by a dry run and, while it fails, backs off along
+        the direction: clip(V_state + f V_dir) for f = 1, 1/2, 1/4, ... (MAX_BACKOFFS
+        halvings); V_dir becomes f V_dir.  If none passes the origin stays at V_state
+        and the settings say so (``backoff`` 0, ``backoff_passed`` false).
         """
         head = self.current
         if not ranks:
@@ -345,12 +423,38 @@ class Session:
         ranked = np.array([head.variants[k - 1].genes for k, _ in ranks])
         direction, centre = ops.steer(head.origin.genes, head.direction, ranked, [w for _, w in ranks], momentum=b,
                                       lower=self.spec.lower, upper=self.spec.upper)
-        settings = {"rate": r, "count": n, "momentum": b,
-                    "ranks": [{"variant": head.variants[k - 1].id, "weight": float(w)} for k, w in ranks]}
+        if self.locked:
+            direction = direction.copy()
+            direction[list(self.locked)] = 0.0
+            centre = self._hold(centre, head.origin.genes)
+        settings: dict[str, Any] = {"rate": r, "count": n, "momentum": b,
+                                    "ranks": [{"variant": head.variants[k - 1].id, "weight": float(w)}
+                                              for k, w in ranks]}
+        verdict = None
+        if guard is not None and self.spec.constraints:
+            direction, centre, verdict, factor = self._back_off(head.origin.genes, direction, guard)
+            settings["backoff"] = factor
+            settings["backoff_passed"] = verdict.ok
         parents = (head.origin.id, *(head.variants[k - 1].id for k, _ in ranks))
-        origin = Variant(number, 0, centre, "steer", parents, settings)
+        origin = Variant(number, 0, centre, "steer", parents, settings, verdict=verdict)
         variants, _ = self._mutants(number, centre, r, n, origin.id, check)
         return self._add(Generation(number, head.number, "steer", settings, origin, variants, direction, r), check)
+
+    def _back_off(self, state: np.ndarray, direction: np.ndarray,
+                  guard: Checker) -> tuple[np.ndarray, np.ndarray, Verdict, float]:
+        """(V_dir, centre, its verdict, f) of the first f in 1, 1/2, ... whose centre passes the dry run; with
+        none, f = 0 and the centre V_state.  The trial centres go in batches of dry runs: first f = 1 alone
+        (it passes most often), then every halving at once."""
+        lo, hi = self.spec.lower, self.spec.upper
+        factors = [0.5 ** k for k in range(MAX_BACKOFFS + 1)]
+        centres = [np.clip(state + f * direction, lo, hi) for f in factors]
+        first = guard(centres[:1])[0]
+        if first.ok:
+            return direction, centres[0], first, 1.0
+        for f, c, v in zip(factors[1:], centres[1:], guard(centres[1:])):
+            if v.ok:
+                return f * direction, c, v, f
+        return np.zeros_like(direction), np.asarray(state, dtype=float).copy(), guard([state])[0], 0.0
 
     def select(self, ref: str | int, *, rate: float | None = None, count: int | None = None,
                check: Checker | None = None) -> Generation:
@@ -360,7 +464,9 @@ class Session:
         r, n = self._rate(rate), self._count(count)
         number = len(self.generations)
         settings = {"rate": r, "count": n, "variant": chosen.id}
-        origin = Variant(number, 0, chosen.genes.copy(), "select", (chosen.id,), settings, verdict=chosen.verdict)
+        genes = self._hold(chosen.genes, head.origin.genes)
+        same = np.array_equal(genes, chosen.genes)
+        origin = Variant(number, 0, genes, "select", (chosen.id,), settings, verdict=chosen.verdict if same else None)
         variants, _ = self._mutants(number, origin.genes, r, n, origin.id, check)
         return self._add(Generation(number, head.number, "select", settings, origin, variants,
                                     np.zeros(self.spec.size), r), check)
@@ -386,13 +492,14 @@ class Session:
             units = self._selection_units(by_gene)
             rng = self.rng(number)
             settings = {"mode": mode, "count": n, "by_gene": bool(by_gene), "parents": list(ids)}
-            children = ops.mate_select(genes, rng=rng, count=n, units=units)
+            children = self._hold(ops.mate_select(genes, rng=rng, count=n, units=units), head.origin.genes)
             variants = [Variant(number, k + 1, children[k], "mate-random", ids, settings) for k in range(n)]
-            self._verdicts(variants, check, lambda: ops.mate_select(genes, rng=rng, count=1, units=units)[0])
+            self._verdicts(variants, check, lambda: self._hold(
+                ops.mate_select(genes, rng=rng, count=1, units=units)[0], head.origin.genes))
         elif mode == "average":
             w = list(weights) if weights else [1.0] * len(parents)
             try:
-                child = ops.mate_average(genes, w)
+                child = self._hold(ops.mate_average(genes, w), head.origin.genes)
             except ValueError as exc:
                 raise ValidationError([f"session {self.id}: {str(exc).removeprefix('evolution: ')}"]) from exc
             settings = {"mode": mode, "weights": [float(x) for x in w], "parents": list(ids)}
@@ -400,10 +507,12 @@ class Session:
             self._verdicts(variants, check, None)
         else:
             raise ValidationError([f"session {self.id}: mating mode {mode!r} is neither random nor average"])
-        origin = Variant(number, 0, parents[0].genes.copy(), f"mate-{mode}", (parents[0].id,), settings,
-                         verdict=parents[0].verdict)
+        first = self._hold(parents[0].genes, head.origin.genes)
+        origin = Variant(number, 0, first, f"mate-{mode}", (parents[0].id,), settings,
+                         verdict=parents[0].verdict if np.array_equal(first, parents[0].genes) else None)
+        shown = [origin, *parents[1:]]  # the other parents as they are
         return self._add(Generation(number, head.number, f"mate-{mode}", settings, origin, variants,
-                                    np.zeros(self.spec.size), head.rate), check)
+                                    np.zeros(self.spec.size), head.rate, parents=shown), check)
 
     def _selection_units(self, by_gene: bool) -> np.ndarray:
         if not by_gene:
@@ -429,16 +538,18 @@ class Session:
         """Everything but the generations, as plain data."""
         return {"id": self.id, "seed": self.seed, "spec": self.spec.to_dict(), "base": _jsonable(self.base),
                 "base_revision": self.base_revision, "author": self.author, "check": self.check,
-                "momentum": self.momentum, "created_at": self.created_at}
+                "momentum": self.momentum, "created_at": self.created_at, "locked": self.locked_names}
 
     @classmethod
     def from_header(cls, d: Mapping[str, Any], generations: Sequence[Mapping[str, Any]], head: int) -> Session:
         spec = spec_from_dict(d["spec"])
         base = {k: np.array(v["array"], dtype=float) if isinstance(v, dict) and "array" in v else v
                 for k, v in d["base"].items()}
-        return cls(str(d["id"]), int(d["seed"]), spec, base, int(d["base_revision"]), str(d["author"]),
-                   bool(d["check"]), float(d["momentum"]), float(d["created_at"]),
-                   [Generation.from_dict(g) for g in generations], int(head))
+        session = cls(str(d["id"]), int(d["seed"]), spec, base, int(d["base_revision"]), str(d["author"]),
+                      bool(d["check"]), float(d["momentum"]), float(d["created_at"]),
+                      [Generation.from_dict(g) for g in generations], int(head))
+        session.locked = tuple(session.spec.resolve(list(d.get("locked", [])))) if d.get("locked") else ()
+        return session
 
 
 def _plain(value: Any) -> Any:

@@ -26,14 +26,14 @@ import numpy as np
 from loom._exceptions import ValidationError
 from loom import Blob, Interface
 
-from ._phenotype import FORM_INPUTS, GLB_MEDIA_TYPE, FormPhenotype, contact_sheet, lineage_png
+from ._phenotype import FormPhenotype, ModelPhenotype, contact_sheet, lineage_png, load_model
 from ._session import DEFAULT_RATE, Checker, Generation, Session, Variant, Verdict, judge
 from ._spec import GeneSpec
 
 #: The most sessions the workbench keeps in memory (the store keeps every one).
 MAX_CACHED = 64
-#: The media types of the artifacts a phenotype carries when asked: the form's sampled surface as GLB.
-ARTIFACT_MEDIA_TYPES = (GLB_MEDIA_TYPE,)
+#: The most genes or groups one lock call names.
+MAX_LOCK_NAMES = 10_000
 
 
 @dataclass(frozen=True)
@@ -108,15 +108,19 @@ class Phenotype:
 class Workbench:
     """Sessions of interactive evolution over a project reached through ``network``, saved in ``store``."""
 
-    def __init__(self, network: Network, store: SessionStore, *, scratch_dir: str | os.PathLike[str] | None = None):
+    def __init__(self, network: Network, store: SessionStore, *, scratch_dir: str | os.PathLike[str] | None = None,
+                 model_loader: Any = load_model):
         self.network = network
         self.store = store
         self.scratch_dir = scratch_dir
+        #: Builds an in-process instance of a model class "package.module:Class" (the phenotype model).
+        self.model_loader = model_loader
         self._sessions: collections.OrderedDict[str, Session] = collections.OrderedDict()  # most recent last
         self._locks: dict[str, threading.Lock] = {}
         self._guard = threading.Lock()
-        self._phenotypes: dict[tuple[str, tuple[int, ...]], FormPhenotype] = {}
+        self._phenotypes: dict[tuple[str, str, tuple[int, ...]], FormPhenotype | ModelPhenotype] = {}
         self._interfaces: dict[str, Interface] | None = None
+        self._runs: dict[str, str] = {}
 
     # -- sessions --------------------------------------------------------------------
     def _lock(self, session_id: str) -> threading.Lock:
@@ -159,9 +163,9 @@ class Workbench:
         with self._guard:
             cached = self._interfaces
         if cached is None:
-            cached, _, _ = self.network.interfaces()
+            cached, _, runs = self.network.interfaces()
             with self._guard:
-                self._interfaces = cached
+                self._interfaces, self._runs = cached, dict(runs)
         return cached
 
     def start(self, spec: GeneSpec, *, seed: int | None = None, rate: float = DEFAULT_RATE, count: int | None = None,
@@ -169,15 +173,12 @@ class Workbench:
         """A new session over ``spec``, starting from the project's head values; its generation 0 made."""
         interfaces, free, runs = self.network.interfaces()
         with self._guard:
-            self._interfaces = interfaces
+            self._interfaces, self._runs = interfaces, dict(runs)
         spec.check_against(interfaces, free)
-        if spec.phenotype and not runs.get(spec.phenotype, "").endswith(":DoorForm"):
-            raise ValidationError([f"{spec.name or 'gene spec'}: phenotype model {spec.phenotype} runs "
-                                   f"{runs.get(spec.phenotype) or 'remotely'}; the evolution service expresses "
-                                   f"loom.models.form:DoorForm only"])
         paths = list(spec.parameters)
         if spec.phenotype:
-            paths += [f"{spec.phenotype}.{p}" for p in FORM_INPUTS if f"{spec.phenotype}.{p}" not in paths]
+            expresser = self._expresser(spec.phenotype, spec.name or "gene spec")
+            paths += [p for p in expresser.input_paths() if p not in paths]
         revision, base = self.network.read(paths)
         if seed is None:
             seed = secrets.randbits(63)
@@ -198,10 +199,33 @@ class Workbench:
         self.session(session_id)  # NotFoundError before a lock is made for an unknown id
         with self._lock(session_id):
             s = self.session(session_id)  # under the lock: as the last operation left it
-            check = self._checker(s) if s.check else None
+            # resample makes generations only of passing variants, so it checks whether or not the session does
+            check = self._checker(s) if s.check or s.spec.on_violation == "resample" else None
             gen = call(s, check)
             self._record(s, gen, operation, settings)
             return gen
+
+    def lock(self, session_id: str, names: Sequence[str] = (), *, unlock: Sequence[str] = ()) -> Session:
+        """Lock genes or groups (by gene name, gene path or group name) and unlock others, from now on: every
+        operator leaves locked genes at the head origin's values.  ValidationError naming every unknown name,
+        and nothing changed."""
+        if len(names) + len(unlock) > MAX_LOCK_NAMES:
+            raise ValidationError([f"session {session_id}: {len(names) + len(unlock)} names to lock or unlock, "
+                                   f"more than {MAX_LOCK_NAMES}"])
+        if not names and not unlock:
+            raise ValidationError([f"session {session_id}: name at least one gene or group to lock or unlock"])
+        self.session(session_id)
+        with self._lock(session_id):
+            s = self.session(session_id)
+            before = s.locked
+            try:
+                s.lock(names, unlock=unlock)
+            except ValidationError as exc:
+                s.locked = before
+                raise ValidationError([f"session {s.id}: {p}" for p in exc.problems]) from exc
+            self.store.save_header(s)
+            self.store.log(s.id, "lock", {"lock": list(names), "unlock": list(unlock), "locked": s.locked_names})
+            return s
 
     def mutate(self, session_id: str, *, rate: float | None = None, count: int | None = None) -> Generation:
         return self._operate(session_id, "mutate", {"rate": rate, "count": count},
@@ -211,7 +235,8 @@ class Workbench:
               rate: float | None = None, count: int | None = None) -> Generation:
         return self._operate(session_id, "steer", {"ranks": [list(r) for r in ranks], "momentum": momentum,
                                                    "rate": rate, "count": count},
-                             lambda s, c: s.steer(ranks, momentum=momentum, rate=rate, count=count, check=c))
+                             lambda s, c: s.steer(ranks, momentum=momentum, rate=rate, count=count, check=c,
+                                                  guard=self._checker(s) if s.spec.constraints else None))
 
     def select(self, session_id: str, ref: str, *, rate: float | None = None, count: int | None = None) -> Generation:
         return self._operate(session_id, "select", {"variant": ref, "rate": rate, "count": count},
@@ -252,22 +277,48 @@ class Workbench:
             return gen
 
     # -- phenotypes ------------------------------------------------------------------
-    def phenotype(self, session: Session) -> FormPhenotype:
-        if not session.spec.phenotype:
-            raise ValidationError([f"session {session.id}: the gene spec names no phenotype model"])
-        shape = tuple(int(n) for n in np.asarray(session.base[f"{session.spec.phenotype}.lattice"]).shape[:3])
-        key = (session.spec.phenotype, shape)
+    def _expresser(self, model: str, who: str) -> FormPhenotype | ModelPhenotype:
+        """The in-process expression of the project's model ``model``: the DoorForm fast path for a DoorForm
+        (or a subclass), else any model that publishes a phenotype (BLOB outputs); ValidationError otherwise."""
+        from loom.models.form import DoorForm
+
+        interfaces = self.interfaces()
+        with self._guard:
+            run = self._runs.get(model, "")
+        if not run:
+            raise ValidationError([f"{who}: phenotype model {model} runs remotely (no model class the evolution "
+                                   f"service can load in its own process)"])
+        lattice = interfaces[model]["lattice"] if model in interfaces and any(
+            p.name == "lattice" for p in interfaces[model].inputs) else None
+        shape = tuple(int(n) for n in lattice.shape[:3]) if lattice is not None else ()
+        key = (model, run, shape)
         with self._guard:
             p = self._phenotypes.get(key)
-        if p is None:
-            p = FormPhenotype(session.spec.phenotype, lattice_shape=shape)
-            with self._guard:
-                p = self._phenotypes.setdefault(key, p)
-        return p
+        if p is not None:
+            return p
+        try:
+            instance = self.model_loader(run)
+        except ValidationError as exc:
+            raise ValidationError([f"{who}: phenotype model {model}: {q}" for q in exc.problems]) from exc
+        except Exception as exc:  # noqa: BLE001 - a class that cannot be built here is the spec's problem
+            raise ValidationError([f"{who}: phenotype model {model} ({run}) cannot be built in the evolution "
+                                   f"service's process: {exc}"]) from exc
+        if isinstance(instance, DoorForm):  # the project's lattice shape (an option of the form) from its interface
+            p = FormPhenotype(model, lattice_shape=shape or instance.lattice_shape)
+        else:
+            p = ModelPhenotype(model, instance)
+        with self._guard:
+            return self._phenotypes.setdefault(key, p)
+
+    def phenotype(self, session: Session) -> FormPhenotype | ModelPhenotype:
+        if not session.spec.phenotype:
+            raise ValidationError([f"session {session.id}: the gene spec names no phenotype model"])
+        return self._expresser(session.spec.phenotype, f"session {session.id}")
 
     def artifact_media_types(self, session_id: str) -> tuple[str, ...]:
         """The media types of the artifacts the session's phenotype model makes; none without one."""
-        return ARTIFACT_MEDIA_TYPES if self.session(session_id).spec.phenotype else ()
+        s = self.session(session_id)
+        return self.phenotype(s).media_types if s.spec.phenotype else ()
 
     def express(self, session_id: str, generation: int | None = None, *,
                 media_types: Sequence[str] = ()) -> tuple[Generation, list[Phenotype]]:
@@ -286,16 +337,17 @@ class Workbench:
                     else "the gene spec names no phenotype model, so no artifacts")
             raise ValidationError([f"session {s.id}: no artifact of media type {m} ({what})" for m in unknown])
         artifacts: list[tuple[Blob, ...]] = [() for _ in members]
-        if GLB_MEDIA_TYPE in wanted:
-            p = self.phenotype(s)
-            glbs = p.meshes(s, p.samples(s, members), [v.id for v in members])
-            artifacts = [(Blob(GLB_MEDIA_TYPE, g),) for g in glbs]
+        if wanted:
+            artifacts = self.phenotype(s).artifacts(s, members, wanted)
         return gen, [Phenotype(v, s.values(v.genes), a) for v, a in zip(members, artifacts)]
 
     def samples(self, session_id: str, generation: int | None = None) -> np.ndarray:
-        """The sampled surfaces (B, R, R, 3) of a generation's members, origin first."""
+        """The sampled surfaces (B, R, R, 3) of a generation's members, origin first (a form model's)."""
         s = self.session(session_id)
-        return self.phenotype(s).samples(s, s.generation(generation).members)
+        p = self.phenotype(s)
+        if not isinstance(p, FormPhenotype):
+            raise ValidationError([f"session {s.id}: phenotype model {p.model} has no sampled surfaces"])
+        return p.samples(s, s.generation(generation).members)
 
     def contact_sheet(self, session_id: str, generation: int | None = None, *, check: bool = False) -> bytes:
         """The PNG of a generation's 3 x 3 contact sheet; with ``check``, verdicts first."""

@@ -9,7 +9,9 @@ applied to the deformed control net, and a sampled surface is ``S0 + W D`` with
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -24,8 +26,20 @@ DEFAULT_RESOLUTION = 64
 GLASS_STATIONS, GLASS_POINTS = 5, 17
 #: Fold checks: a grid of this many surface samples per direction.
 CHECK_SAMPLES = 24
-#: Radius reported for a window region that is flat or curves inward, m.
-FLAT_GLASS_RADIUS = 1000.0
+#: Radius reported for a window region that is flat, curves inward or is flatter than this, m: the flattest
+#: cylinder the glass subsystem models (its glass_radius maximum).  Over a 0.5 m tall pane a 100 m radius
+#: bulges 0.3 mm (c^2 / 8R), less than the pane's thickness tolerance: flat, as far as the glass is concerned.
+FLAT_GLASS_RADIUS = 100.0
+
+
+@functools.lru_cache(maxsize=16)
+def grid_matrix(surface: BSplineSurface, resolution: int) -> np.ndarray:
+    """kron(Nu, Nv) of a surface on the uniform resolution x resolution grid: the same for every bone scale of a
+    base surface, so computed once for it."""
+    t = np.linspace(0.0, 1.0, resolution)
+    out = surface.grid_matrix(t, t)
+    out.setflags(write=False)
+    return out
 
 
 def grid_faces(rows: int, cols: int) -> np.ndarray:
@@ -88,43 +102,69 @@ class FormGeometry:
     lattice: Lattice = field(init=False)
 
     def __post_init__(self) -> None:
-        surf = self.base.surface
+        # Only what every use needs is computed here; the sampling and measuring matrices are computed when
+        # first used (a generation's sampled surfaces need only the bone, the lattice and the grid matrix).
         self.control = scale_bone(self.base, self.b_pillar_scale)
         self.lattice = Lattice.around(self.control, self.lattice_shape, self.margin)
-        flat = self.control.reshape(-1, 3)
         #: Wc: Bernstein weights of the control points (n_ctrl, n_nodes).
-        self.wc = self.lattice.weights(flat)
+        self.wc = self.lattice.weights(self.control.reshape(-1, 3))
         self.nodes = self.lattice.nodes().reshape(-1, 3)
         self.params = np.linspace(0.0, 1.0, self.resolution)
-        n_grid = surf.grid_matrix(self.params, self.params)
-        #: W = kron(Nu, Nv) Wc: weights of the sampled points (R*R, n_nodes).
-        self.w = np.ascontiguousarray(n_grid @ self.wc)
-        self.samples0 = n_grid @ flat
-        self.faces = grid_faces(self.resolution, self.resolution)
-        # Measurements, each a basis matrix on the control net.
-        self.m_grid = n_grid
+
+    @functools.cached_property
+    def m_grid(self) -> np.ndarray:
+        """The sampling matrix kron(Nu, Nv) of the viewing grid (R*R, n_ctrl): shared by every bone scale."""
+        return grid_matrix(self.base.surface, self.resolution)
+
+    @functools.cached_property
+    def w(self) -> np.ndarray:
+        """W = kron(Nu, Nv) Wc: weights of the sampled points (R*R, n_nodes)."""
+        return np.ascontiguousarray(self.m_grid @ self.wc)
+
+    @functools.cached_property
+    def samples0(self) -> np.ndarray:
+        return self.m_grid @ self.control.reshape(-1, 3)
+
+    @functools.cached_property
+    def faces(self) -> np.ndarray:
+        return grid_faces(self.resolution, self.resolution)
+
+    @functools.cached_property
+    def _measures(self) -> dict[str, np.ndarray]:
+        surf = self.base.surface
         edge = np.linspace(0.0, 1.0, 65)
-        self.m_bottom = surf.grid_matrix(edge, np.array([0.0]))
-        self.m_rear = surf.point_matrix(np.array([[1.0, self.base.v_belt], [1.0, 1.0]]))
-        self.m_outline = surf.point_matrix(self.base.window_uv)
-        self.m_outline_rear = surf.point_matrix(np.column_stack([np.ones(len(self.base.window_uv)),
-                                                                 self.base.window_uv[:, 1]]))
         sections = _glass_sections(self.base)
-        self.m_glass = surf.point_matrix(sections.reshape(-1, 2))
-        self.glass_shape = sections.shape[:2]
-        gu, self._gwu = gauss_nodes(surf.knots_u, 6)
-        gv, self._gwv = gauss_nodes(surf.knots_v, 6)
-        self.m_area_u = surf.grid_matrix(gu, gv, du=1)
-        self.m_area_v = surf.grid_matrix(gu, gv, dv=1)
-        self.area_weights = np.outer(self._gwu, self._gwv).ravel()
+        gu, gwu = gauss_nodes(surf.knots_u, 6)
+        gv, gwv = gauss_nodes(surf.knots_v, 6)
+        return {
+            "bottom": surf.grid_matrix(edge, np.array([0.0])),
+            "rear": surf.point_matrix(np.array([[1.0, self.base.v_belt], [1.0, 1.0]])),
+            "outline": surf.point_matrix(self.base.window_uv),
+            "outline_rear": surf.point_matrix(np.column_stack([np.ones(len(self.base.window_uv)),
+                                                               self.base.window_uv[:, 1]])),
+            "glass": surf.point_matrix(sections.reshape(-1, 2)),
+            "glass_shape": np.array(sections.shape[:2]),
+            "area_u": surf.grid_matrix(gu, gv, du=1),
+            "area_v": surf.grid_matrix(gu, gv, dv=1),
+            "area_weights": np.outer(gwu, gwv).ravel(),
+        }
+
+    @functools.cached_property
+    def _checks(self) -> dict[str, Any]:
         # Fold checks: the FFD Jacobian at the control points and at surface samples,
         # and the surface normal (S_v x S_u, outward) on a grid.
+        surf = self.base.surface
         c = np.linspace(0.0, 1.0, CHECK_SAMPLES)
-        self.check_points = np.vstack([flat, surf.with_control(self.control).grid(c, c).reshape(-1, 3)])
-        self.w_check = [self.lattice.weights(self.check_points, axis=a) / self.lattice.size[a] for a in range(3)]
-        self.m_check_u = surf.grid_matrix(c, c, du=1)
-        self.m_check_v = surf.grid_matrix(c, c, dv=1)
-        self.normals0 = self._normals(flat)
+        flat = self.control.reshape(-1, 3)
+        points = np.vstack([flat, surf.with_control(self.control).grid(c, c).reshape(-1, 3)])
+        mu, mv = surf.grid_matrix(c, c, du=1), surf.grid_matrix(c, c, dv=1)
+        return {"points": points,
+                "w": [self.lattice.weights(points, axis=a) / self.lattice.size[a] for a in range(3)],
+                "mu": mu, "mv": mv, "normals0": np.cross(mv @ flat, mu @ flat)}
+
+    @property
+    def check_points(self) -> np.ndarray:
+        return self._checks["points"]
 
     # -- deformation ----------------------------------------------------------------
     @property
@@ -155,7 +195,7 @@ class FormGeometry:
 
     # -- checks --------------------------------------------------------------------
     def _normals(self, flat_control: np.ndarray) -> np.ndarray:
-        su, sv = self.m_check_u @ flat_control, self.m_check_v @ flat_control
+        su, sv = self._checks["mu"] @ flat_control, self._checks["mv"] @ flat_control
         return np.cross(sv, su)
 
     def problems(self, displacements: np.ndarray) -> list[str]:
@@ -168,7 +208,7 @@ class FormGeometry:
             more = f" and {bad.size - 4} more" if bad.size > 4 else ""
             return [f"{bad.size} node displacement(s) are not finite (NaN or infinite), at node {where}{more}"]
         nodes = self.nodes + d
-        cols = [w @ nodes for w in self.w_check]
+        cols = [w @ nodes for w in self._checks["w"]]
         det = np.einsum("ij,ij->i", np.cross(cols[0], cols[1]), cols[2])
         out = []
         folded = det <= 0.0
@@ -181,10 +221,11 @@ class FormGeometry:
             return out
         flat = self.deformed_control(d).reshape(-1, 3)
         normals = self._normals(flat)
-        dots = np.einsum("ij,ij->i", normals, self.normals0)
+        normals0 = self._checks["normals0"]
+        dots = np.einsum("ij,ij->i", normals, normals0)
         # Where the base surface is degenerate (the archetype's corners collapse to the
         # box's edges: zero normal) there is nothing to reverse.
-        regular = np.linalg.norm(self.normals0, axis=1) > 1e-9 * float(np.abs(self.normals0).max())
+        regular = np.linalg.norm(normals0, axis=1) > 1e-9 * float(np.abs(normals0).max())
         flipped = (dots <= 0.0) & regular
         if flipped.any():
             out.append(f"the deformed surface folds over itself: its normal reverses at {int(flipped.sum())} of "
@@ -195,16 +236,17 @@ class FormGeometry:
     def measure(self, control: np.ndarray) -> dict[str, object]:
         """Every numeric output of a deformed control net (see DoorForm for the meanings)."""
         flat = control.reshape(-1, 3)
-        z_bottom = float((self.m_bottom @ flat)[:, 2].min())
-        belt, top = self.m_rear @ flat
-        outline = self.m_outline @ flat
+        m = self._measures
+        z_bottom = float((m["bottom"] @ flat)[:, 2].min())
+        belt, top = m["rear"] @ flat
+        outline = m["outline"] @ flat
         outline[-1] = outline[0]
-        rear = self.m_outline_rear @ flat
+        rear = m["outline_rear"] @ flat
         i = int(np.argmax(outline[:, 0]))
-        sections = (self.m_glass @ flat).reshape(*self.glass_shape, 3)
+        sections = (m["glass"] @ flat).reshape(*(int(n) for n in m["glass_shape"]), 3)
         kappa = float(np.mean([signed_curvature(s[:, 1], s[:, 2]) for s in sections]))
-        su, sv = self.m_area_u @ flat, self.m_area_v @ flat
-        area = float(self.area_weights @ np.linalg.norm(np.cross(su, sv), axis=1))
+        su, sv = m["area_u"] @ flat, m["area_v"] @ flat
+        area = float(m["area_weights"] @ np.linalg.norm(np.cross(su, sv), axis=1))
         samples = self.m_grid @ flat
         return {
             "beltline_height": float(belt[2] - z_bottom),

@@ -12,7 +12,7 @@ from loom import AnalysisError, Blob, Model, ValueType
 from . import _shapes
 from ._export import glb_bytes, step_bytes, stl_bytes
 from ._ffd import DEFAULT_MARGIN, DEFAULT_SHAPE
-from ._geometry import DEFAULT_RESOLUTION, FormGeometry
+from ._geometry import DEFAULT_RESOLUTION, FLAT_GLASS_RADIUS, FormGeometry
 
 #: Options and their defaults.
 DEFAULT_B_PILLAR_WIDTH = 0.08
@@ -25,8 +25,9 @@ MAX_DISPLACEMENT = 1.0
 GEOMETRY_INPUTS = ("lattice", "b_pillar_scale", "shape", "bevel_radius")
 SHAPES = ("door", "archetype")
 MEDIA_TYPES = {"mesh_glb": "model/gltf-binary", "mesh_stl": "model/stl", "surface_step": "model/step"}
-#: Geometries kept per model instance (one per shape, bevel radius and bone scale).
-_CACHE_SIZE = 16
+#: Geometries kept per model instance (one per shape, bevel radius and bone scale; each computes its
+#: measuring matrices only when first measured).
+_CACHE_SIZE = 64
 
 
 class DoorForm(Model):
@@ -100,9 +101,10 @@ class DoorForm(Model):
         out("window_height", "m", "z extent of the window opening.")
         out("window_width", "m", "x extent of the window opening.")
         out("glass_radius", "m", "Radius of the circle fitted to vertical (y-z) sections of the window region: the "
-                                 "side glass's tumblehome radius; 1000 m for a flat or inward-curving region.")
+                                 "side glass's tumblehome radius; 100 m (the glass subsystem's flattest) for a region that is "
+                                 "flatter, flat or curving inward.", maximum=FLAT_GLASS_RADIUS)
         out("glass_curvature", "1/m", "Signed curvature of the window's vertical sections (positive: bulging "
-                                      "outward); 1 / glass_radius where that is below 1000 m.")
+                                      "outward); 1 / glass_radius where that is below 100 m.")
         out("surface_area", "m**2", "Area of the surface.")
         out("bbox", "m", "Bounding box of the surface: min corner, max corner.", type=ValueType.ARRAY, shape=(2, 3))
         out("control_net", "m", "The deformed control net of the B-spline surface (nu, nv, 3).",
@@ -141,6 +143,34 @@ class DoorForm(Model):
         it); the faces of every sampled surface are ``geometry(...).faces``.
         """
         return self.geometry(shape, bevel_radius, b_pillar_scale).sample_batch(genes)
+
+    def sample_variants(self, lattices: np.ndarray, b_pillar_scales: np.ndarray, *, shape: str = "door",
+                        bevel_radius: float = DEFAULT_BEVEL_RADIUS) -> np.ndarray:
+        """Sampled surfaces (B, R, R, 3) of B variants, each with its own lattice (B, 3 * nodes) and bone scale.
+
+        Each variant's deformed control net is C_s + Wc_s D (its bone's net and lattice
+        weights: small matrices, cached per scale); then one GEMM samples every net at
+        once with the base surface's grid matrix, which no deformer changes.
+        """
+        d = np.asarray(lattices, dtype=float)
+        b = d.shape[0]
+        d = d.reshape(b, -1, 3)
+        scales = np.asarray(b_pillar_scales, dtype=float).reshape(b)
+        geo = None
+        controls = None
+        for scale in dict.fromkeys(scales.tolist()):
+            geo = self.geometry(shape, bevel_radius, scale)
+            if controls is None:
+                controls = np.empty((b, geo.wc.shape[0], 3))
+            rows = np.flatnonzero(scales == scale)
+            controls[rows] = geo.control.reshape(1, -1, 3) + np.einsum("cn,bnk->bck", geo.wc, d[rows])
+        if geo is None or controls is None:
+            r = self.resolution
+            return np.empty((0, r, r, 3))
+        n = controls.shape[1]
+        out = geo.m_grid @ controls.transpose(1, 0, 2).reshape(n, 3 * b)
+        r = self.resolution
+        return out.reshape(r * r, b, 3).transpose(1, 0, 2).reshape(b, r, r, 3)
 
     # -- evaluation ----------------------------------------------------------------
     def evaluate(self, inputs: Mapping[str, Any]) -> dict[str, Any]:

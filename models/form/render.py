@@ -235,6 +235,8 @@ def render_grid(forms: Sequence[Any], labels: Sequence[str], path: str | os.Path
     grids, which carry no outline of their own.
     All cells share one camera and one scale, so differences are differences of form.
     ``origin`` (default: the centre cell when there are rows * cols forms) is framed.
+    A cell given a list of forms (and of outlines) draws them side by side: the
+    parents of a mating at the centre.
     """
     import matplotlib
 
@@ -245,11 +247,17 @@ def render_grid(forms: Sequence[Any], labels: Sequence[str], path: str | os.Path
         raise ValueError(f"render_grid: {len(forms)} forms do not fit {rows} x {cols} cells")
     if len(labels) != len(forms):
         raise ValueError(f"render_grid: {len(labels)} labels for {len(forms)} forms")
-    parsed = [_grid_and_outline(f) for f in forms]
-    if outlines is not None:
-        parsed = [(g, o if o is not None else (None if extra is None else np.asarray(extra, dtype=float)))
-                  for (g, o), extra in zip(parsed, outlines)]
-    lo, hi = _box_limits([g for g, _ in parsed])
+    def with_outline(go: tuple[np.ndarray, np.ndarray | None], extra: Any) -> tuple[np.ndarray, np.ndarray | None]:
+        g, o = go
+        return g, o if o is not None else (None if extra is None else np.asarray(extra, dtype=float))
+
+    cells: list[list[tuple[np.ndarray, np.ndarray | None]]] = []
+    for k, f in enumerate(forms):
+        group = f if isinstance(f, list) else [f]
+        extras = outlines[k] if outlines is not None else None
+        extras = extras if isinstance(extras, list) else [extras] * len(group)
+        cells.append([with_outline(_grid_and_outline(x), e) for x, e in zip(group, extras)])
+    lo, hi = _box_limits([g for cell in cells for g, _ in cell])
     if origin is None and len(forms) == rows * cols and rows % 2 and cols % 2:
         origin = (rows // 2) * cols + cols // 2
     fig = plt.figure(figsize=(3.4 * cols, 3.3 * rows), dpi=100, facecolor="white")
@@ -257,11 +265,13 @@ def render_grid(forms: Sequence[Any], labels: Sequence[str], path: str | os.Path
     # Labels of several lines (a number and its verdicts) get the lower third of the cell, in smaller type.
     lines = max((label.count("\n") + 1 for label in labels), default=1)
     band = 0.12 if lines <= 2 else 0.32
-    for k, ((g, o), label) in enumerate(zip(parsed, labels)):
+    for k, (cell, label) in enumerate(zip(cells, labels)):
         r, c = divmod(k, cols)
         x0, y0 = c * w, (rows - 1 - r) * h
-        ax = fig.add_axes((x0, y0 + band * h, w, (1 - band) * h), projection="3d")
-        _draw_3d(ax, g, lo, hi, o, count=96)
+        n = len(cell)
+        for i, (g, o) in enumerate(cell):
+            ax = fig.add_axes((x0 + i * w / n, y0 + band * h, w / n, (1 - band) * h), projection="3d")
+            _draw_3d(ax, g, lo, hi, o, count=96 if n == 1 else 64)
         fig.text(x0 + w / 2, y0 + band / 2 * h, label, ha="center", va="center", fontsize=10 if lines <= 2 else 8,
                  color=ORIGIN_EDGE if k == origin else "#222", weight="bold" if k == origin else "normal",
                  linespacing=1.3)

@@ -19,7 +19,7 @@ from google.protobuf.timestamp_pb2 import Timestamp
 from loom import Blob
 from loom._exceptions import ValidationError
 from loom.access import Identity, Security
-from loom.codec import to_proto
+from loom.codec import from_proto, to_proto
 from loom.paths import split_path
 from loom.evolution.v1 import evolution_pb2 as epb
 from loom.evolution.v1 import evolution_pb2_grpc
@@ -63,10 +63,12 @@ def spec_to_pb(spec: GeneSpec) -> epb.GeneSpec:
     return epb.GeneSpec(
         name=spec.name, phenotype=spec.phenotype,
         genes=[epb.Gene(path=g.path, name=g.name, scale=g.scale, minimum=g.minimum, maximum=g.maximum, group=g.group,
-                        sign=g.sign) for g in spec.genes],  # every gene explicit, its sign too
+                        sign=g.sign, moves=[epb.GeneMove(path=p, weight=w) for p, w in g.moves])
+               for g in spec.genes],  # every gene explicit, its sign too
         groups=[epb.GeneGroup(name=k, mirrored=v) for k, v in spec.groups.items()],
         verdicts=list(spec.verdicts), constraints=[c.text for c in spec.constraints],
-        on_violation=POLICIES[spec.on_violation], max_resamples=spec.max_resamples)
+        on_violation=POLICIES[spec.on_violation], max_resamples=spec.max_resamples, fixed=list(spec.fixed),
+        set_values=[parameter_pb2.ParameterValue(path=k, value=to_proto(v)) for k, v in spec.set_values.items()])
 
 
 def spec_from_pb(msg: epb.GeneSpec, *, who: str = "gene spec") -> GeneSpec:
@@ -75,9 +77,18 @@ def spec_from_pb(msg: epb.GeneSpec, *, who: str = "gene spec") -> GeneSpec:
         "name": msg.name, "phenotype": msg.phenotype,
         "groups": {g.name: {"mirrored": g.mirrored} for g in msg.groups},
         "genes": [{"path": g.path, "name": g.name, "scale": g.scale, "bounds": [g.minimum, g.maximum],
-                   "group": g.group, "sign": g.sign if g.HasField("sign") else 1.0} for g in msg.genes],
+                   "group": g.group, "sign": g.sign if g.HasField("sign") else 1.0,
+                   **({"moves": {m.path: m.weight for m in g.moves}} if g.moves else {})} for g in msg.genes],
         "verdicts": list(msg.verdicts), "constraints": list(msg.constraints), "on_violation": policy,
+        "fixed": list(msg.fixed), "set": {v.path: _plain(from_proto(v.value)) for v in msg.set_values},
         **({"max_resamples": msg.max_resamples} if msg.HasField("max_resamples") else {})}, who=who)
+
+
+def _plain(value: Any) -> Any:
+    """A set value as the spec keeps it: a number, a truth value or text."""
+    if hasattr(value, "item"):
+        return value.item()
+    return value
 
 
 def settings_to_pb(s: Mapping[str, Any]) -> epb.OperationSettings:
@@ -94,6 +105,9 @@ def settings_to_pb(s: Mapping[str, Any]) -> epb.OperationSettings:
         msg.variant_count = int(s["count"])
     if s.get("momentum") is not None:
         msg.momentum = float(s["momentum"])
+    if s.get("backoff") is not None:
+        msg.backoff = float(s["backoff"])
+        msg.backoff_passed = bool(s.get("backoff_passed"))
     return msg
 
 
@@ -120,7 +134,8 @@ def variant_to_pb(v: Variant) -> epb.Variant:
 def generation_to_pb(g: Generation) -> epb.Generation:
     msg = epb.Generation(number=g.number, operator=OPERATORS[g.operator], settings=settings_to_pb(g.settings),
                          origin=variant_to_pb(g.origin), variants=[variant_to_pb(v) for v in g.variants],
-                         direction=g.direction.tolist(), rate=g.rate, create_time=timestamp(g.created_at))
+                         direction=g.direction.tolist(), rate=g.rate, create_time=timestamp(g.created_at),
+                         parents=[variant_to_pb(v) for v in g.parents])
     if g.parent >= 0:  # the session model's -1: generation 0 has no parent
         msg.parent = g.parent
     return msg
@@ -130,7 +145,7 @@ def session_to_pb(s: Session) -> epb.Session:
     return epb.Session(session_id=s.id, seed=s.seed, spec=spec_to_pb(s.spec), base_revision=s.base_revision,
                        author=s.author, check_verdicts=s.check, momentum=s.momentum,
                        create_time=timestamp(s.created_at), head_generation=s.head,
-                       generation_count=len(s.generations))
+                       generation_count=len(s.generations), locked_genes=s.locked_names)
 
 
 def blob_to_pb(b: Blob) -> parameter_pb2.Blob:
@@ -335,6 +350,11 @@ class EvolutionServicer(evolution_pb2_grpc.EvolutionServiceServicer):
     @rpc
     def RenderLineage(self, request, context):  # noqa: N802, ANN001
         return epb.RenderLineageResponse(image=png_blob(self.workbench.lineage_png(request.session_id)))
+
+    @rpc
+    def LockGenes(self, request, context):  # noqa: N802, ANN001
+        s = self.workbench.lock(request.session_id, list(request.lock), unlock=list(request.unlock))
+        return epb.LockGenesResponse(session=session_to_pb(s))
 
 
 def _author(request, context) -> str:  # noqa: ANN001

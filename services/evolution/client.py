@@ -186,5 +186,10 @@ class EvolutionClient:
             request.generation = generation
         return bytes(self._call("RenderContactSheet", request).image.data)
 
+    def lock(self, session_id: str, lock: Sequence[str] = (), *, unlock: Sequence[str] = ()) -> epb.Session:
+        """Lock genes or groups (by gene name, path or group name) and unlock others; the session after."""
+        return self._call("LockGenes", epb.LockGenesRequest(session_id=session_id, lock=list(lock),
+                                                            unlock=list(unlock))).session
+
     def lineage_png(self, session_id: str) -> bytes:
         return bytes(self._call("RenderLineage", epb.RenderLineageRequest(session_id=session_id)).image.data)

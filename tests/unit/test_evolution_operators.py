@@ -15,7 +15,6 @@ from loom.models.evolution import (
     GeneSpec,
     Session,
     judge,
-    load_spec,
     mate_average,
     mate_select,
     mutate,
@@ -257,19 +256,7 @@ def test_a_session_refuses_a_start_that_is_not_mirrored():
         s.start()
 
 
-def test_the_door_gene_spec_has_the_60_lattice_genes_mirrored_and_the_bone():
-    spec = load_spec(ROOT / "examples" / "door" / "genes.yaml")
-    lattice = [g for g in spec.genes if g.parameter == "form.lattice"]
-    assert len(lattice) == 60 and {g.index for g in lattice} == {
-        (i, j, k, c) for i in range(5) for j in range(2) for k in range(2) for c in range(3)}
-    assert [g.path for g in spec.genes if g.parameter != "form.lattice"] == ["form.b_pillar_scale"]
-    assert len(spec.groups) == 24 and all(spec.groups.values())
-    s = Session("door", 11, spec, {"form.lattice": np.zeros((5, 2, 2, 3)), "form.b_pillar_scale": 1.0}, 0)
-    for genes in run_operations(s):
-        for row in genes:
-            lat = s.values(row)["form.lattice"]
-            assert np.array_equal(lat[::-1, :, :, 0], -lat[:, :, :, 0])  # x mirrored about the mid-plane
-            assert np.array_equal(lat[::-1, :, :, 1:], lat[:, :, :, 1:])  # y and z alike
+# The shipped door spec (styling handles, fixed shut lines and sill): tests/unit/test_evolution_designers.py.
 
 
 def test_the_phenotype_glb_reads_back_as_the_sampled_surface():

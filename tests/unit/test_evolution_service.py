@@ -181,7 +181,8 @@ def test_variant_count_unset_means_eight_and_zero_is_refused(service):
     sid = r.session.session_id
     assert len(r.generation.variants) == 8
     assert refused(service, "StartSession", spec_yaml=SPEC, variant_count=0) == "variant_count: 0 is below the minimum 1"
-    assert refused(service, "StartSession", spec_yaml=SPEC, variant_count=9) == "variant_count: 9 is above the maximum 8"
+    assert refused(service, "StartSession", spec_yaml=SPEC, variant_count=25) == \
+        "variant_count: 25 is above the maximum 24"
     for method, fields in [("MutateGeneration", {}), ("SteerGeneration", {"ranks": [epb.Rank(number=1, weight=0.5)]}),
                            ("SelectVariant", {"variant": "1"}), ("MateVariants", {"parents": ["1", "2"]})]:
         assert refused(service, method, session_id=sid, variant_count=0, **fields) == \

@@ -267,7 +267,7 @@ def test_archetype_is_the_bevelled_box(model: DoorForm) -> None:
     (x0, y0, z0), (x1, y1, z1) = model.archetype_box
     out = model.evaluate_outputs({"shape": "archetype", "bevel_radius": r}, ["bbox", "glass_radius"])
     assert np.allclose(out["bbox"], model.archetype_box, atol=1e-9)
-    assert out["glass_radius"] == 1000.0  # the window is on the flat face
+    assert out["glass_radius"] == 100.0  # the window is on the flat face: the glass subsystem's flattest
     # The section at mid-height (v on the face) is the rounded rectangle: the front
     # fillet's points lie on a circle of radius r about (x0 + r, y1 - r).
     v_mid = float(base.surface.invert_xz(np.array([[0.5 * (x0 + x1), 0.3]]))[0, 1])
