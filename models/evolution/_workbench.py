@@ -184,7 +184,8 @@ class Workbench:
             seed = secrets.randbits(63)
         session = Session(id=uuid.uuid4().hex[:12], seed=int(seed), spec=spec, base=base, base_revision=revision,
                           author=author, check=check, **({} if momentum is None else {"momentum": float(momentum)}))
-        gen = session.start(rate=rate, count=count, check=self._checker(session) if check else None)
+        checks = check or spec.on_violation == "resample"  # resample makes generations only of passing variants
+        gen = session.start(rate=rate, count=count, check=self._checker(session) if checks else None)
         self.store.save_header(session)
         self._record(session, gen, "start", gen.settings)
         with self._guard:

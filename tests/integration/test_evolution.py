@@ -12,6 +12,7 @@ import grpc
 import numpy as np
 import pytest
 import trimesh
+import yaml
 from PIL import Image
 
 from loom import ValidationError
@@ -26,8 +27,23 @@ from .conftest import EXAMPLES, tool
 pytestmark = pytest.mark.integration
 
 GENES = EXAMPLES / "door" / "genes.yaml"
+ARCHETYPE = EXAMPLES / "door" / "genes-archetype.yaml"
 PROJECT = EXAMPLES / "door" / "project.yaml"
 GLB = "model/gltf-binary"
+
+
+def lattice_of(spec, genes, shape) -> np.ndarray:  # noqa: ANN001
+    """The lattice a gene vector stands for, from the spec alone: plain genes set their element, each styling
+    handle adds its weight times its value to the elements it moves (docs/evolution.md)."""
+    lattice = np.zeros(shape)
+    for g, value in zip(spec.genes, genes):
+        if g.is_handle:
+            for path, weight in g.moves:
+                lattice[tuple(int(i) for i in path[path.index("[") + 1:-1].split(","))] += weight * value
+    for g, value in zip(spec.genes, genes):
+        if not g.is_handle and g.parameter == "form.lattice":
+            lattice[g.index] += value
+    return lattice
 
 
 class Service:
@@ -129,8 +145,8 @@ def test_a_session_from_start_to_a_committed_revision_survives_a_restart_and_rep
     assert committed.variant.HasField("committed_revision") and committed.variant.committed_revision == committed.revision
     values = run.client.get(["form.lattice", "form.b_pillar_scale"])
     chosen = np.array(g3.variants[3].genes)
-    assert values["form.b_pillar_scale"] == chosen[0]
-    assert np.array_equal(values["form.lattice"].ravel(), chosen[1:])
+    assert values["form.b_pillar_scale"] == chosen[spec.resolve(["b_pillar_height"])[0]]
+    assert np.allclose(values["form.lattice"], lattice_of(spec, chosen, values["form.lattice"].shape), atol=1e-15)
     assert run.client.log(limit=1)[0].author == "test"
 
     assert [g.number for g in client.iter_lineage(sid)] == [0, 1, 2, 3]
@@ -165,10 +181,24 @@ def test_loom_evolve_from_serve_to_commit(up):
             assert image.format == "PNG"
         bad = run.loom("evolve", "rank", "9+")
         assert bad.returncode == 1 and "generation 1 has no variant 9 to rank (1..8)" in bad.stderr
+        locked = json.loads(run.loom("evolve", "lock", "beltline_wedge", "tumblehome", "--json", check=True).stdout)
+        assert locked["locked"] == ["beltline_wedge", "tumblehome"]
+        unknown = run.loom("evolve", "lock", "beltline")
+        assert unknown.returncode == 1 and "no gene or group named 'beltline'" in unknown.stderr
+        mutated = json.loads(run.loom("evolve", "mutate", "--rate", "3", "--count", "12", "--json", check=True).stdout)
+        spec = load_spec(GENES)
+        k = spec.resolve(["beltline_wedge", "tumblehome"])
+        assert len(mutated["members"]) == 13
+        assert all(np.array_equal(np.array(m["genes"])[k], np.array(ranked["members"][0]["genes"])[k])
+                   for m in mutated["members"])
+        assert json.loads(run.loom("evolve", "unlock", "tumblehome", "--json", check=True).stdout)["locked"] == [
+            "beltline_wedge"]
+        run.loom("evolve", "undo", check=True)
         committed = json.loads(run.loom("evolve", "commit", "2", "--json", check=True).stdout)
         assert committed["revision"] == head + 1 == run.client.head()
         lineage = json.loads(run.loom("evolve", "lineage", "--json", check=True).stdout)
-        assert [o["operation"] for o in lineage["operations"]] == ["start", "steer", "commit"]
+        assert [o["operation"] for o in lineage["operations"]] == ["start", "steer", "lock", "mutate", "lock", "undo",
+                                                                  "commit"]
     finally:
         run.loom("evolve", "stop")
 
@@ -224,6 +254,88 @@ def test_the_contract_pages_refuses_an_ambiguous_zero_and_types_its_artifacts(up
     assert artifact.media_type == GLB and len(mesh.faces) > 0 and mesh.vertices.shape[1] == 3
     with pytest.raises(ValidationError, match="no artifact of media type model/step"):
         client.express(ids[0], media_types=["model/step"])
+
+
+def test_steering_with_fits_in_door_as_a_constraint_gives_an_origin_that_passes(up, evolution):
+    """The issue's session: after ranking, the new origin failed fits_in_door.  With the constraint set the
+    service backs the origin off along V_dir until a dry run passes; the solver, asked directly, agrees."""
+    run = up(PROJECT)
+    client = evolution(run.solver).client
+    data = yaml.safe_load(GENES.read_text())
+    data["constraints"] = ["glass.fits_in_door == true"]
+    spec_text = yaml.safe_dump(data)
+    spec = load_spec("constrained", text=spec_text)
+    k = spec.resolve(["b_pillar_height"])[0]
+    sid = (started := client.start(spec_text, spec_name="constrained", seed=3, rate=1.0)).session.session_id
+    g0 = started.generation
+    tallest = int(np.argmax([v.genes[k] for v in g0.variants])) + 1
+    # four times the tallest variant's step: the bone at its 1.4 bound, which no longer fits (scenarios/b_pillar.yaml)
+    steered = client.steer(sid, [(tallest, 4.0)])
+    f = steered.settings.backoff
+    assert steered.settings.HasField("backoff") and steered.settings.backoff_passed and 0.0 < f < 1.0
+    assert steered.origin.verdict.ok and steered.origin.verdict.error == ""
+    origin = np.array(steered.origin.genes)
+    state = np.array(g0.origin.genes)
+    full = np.clip(state + np.array(steered.direction) / f, spec.lower, spec.upper)
+    assert np.allclose(origin, np.clip(state + np.array(steered.direction), spec.lower, spec.upper))
+
+    def fits(genes: np.ndarray) -> bool:
+        """glass.fits_in_door after a dry run through the solver (the client SDK, not the service)."""
+        changes = {"form.lattice": lattice_of(spec, genes, (5, 2, 3, 3)), "form.b_pillar_scale": float(genes[k])}
+        result = run.client.propagate(changes, dry_run=True, outputs=["glass.fits_in_door"])
+        try:
+            return bool(result.value("glass.fits_in_door"))
+        except KeyError:  # unchanged: the head's
+            return bool(run.client.get(["glass.fits_in_door"])["glass.fits_in_door"])
+
+    assert fits(origin) and not fits(full)
+    # resample: a generation made only of variants that pass, or none and a report
+    data["on_violation"], data["max_resamples"] = "resample", 6
+    resampled = client.start(yaml.safe_dump(data), spec_name="resample", seed=3, rate=3.0).generation
+    assert all(v.verdict.ok for v in [resampled.origin, *resampled.variants])
+
+
+def test_the_bevel_box_archetype_runs_in_the_door_project(up, evolution):
+    run = up(PROJECT)
+    client = evolution(run.solver).client
+    started = client.start(ARCHETYPE.read_text(), spec_name="genes-archetype.yaml", seed=1, rate=2.0)
+    checked = client.check(started.session.session_id)
+    for v in [checked.origin, *checked.variants]:
+        values = {p.path: p for p in v.verdict.values}
+        assert v.verdict.error == "", v.verdict.error
+        assert {"glass.fits_in_door", "cost.unit_cost", "form.surface_area"} <= set(values)
+    assert run.client.get(["form.shape"])["form.shape"] == "door"  # nothing committed: the head is the door
+    committed = client.commit(started.session.session_id, "3")
+    assert run.client.get(["form.shape"])["form.shape"] == "archetype" and committed.revision == run.client.head()
+    assert run.client.get(["form.glass_radius"])["form.glass_radius"] == 100.0
+
+
+def test_a_locked_group_stays_identical_over_five_generations_of_every_operator(up, evolution):
+    run = up(PROJECT)
+    client = evolution(run.solver).client
+    sid = client.start(GENES.read_text(), seed=8, rate=2.5).session.session_id
+    client.mutate(sid)
+    session = client.lock(sid, ["beltline_wedge", "a_pillar_rake", "form.lattice[2,1,2,1]"])
+    spec = load_spec(GENES)
+    k = spec.resolve(list(session.locked_genes))
+    assert list(session.locked_genes) == ["beltline_wedge", "a_pillar_rake", "form.lattice[2,1,2,1]"]
+    before = np.array(client.generation(sid).origin.genes)[k]
+    made = []
+    for _ in range(5):
+        made.append(client.mutate(sid, rate=4.0))
+        made.append(client.steer(sid, [(1, 0.7), (4, -0.3)]))
+        made.append(client.select(sid, "2"))
+        made.append(client.mate(sid, ["1", "3", "5"]))
+        made.append(client.mate(sid, ["2", "6"], mode="average", weights=[1, 3]))
+        made.append(client.select(sid, "1"))
+    for g in made:
+        for v in [g.origin, *g.variants]:
+            assert np.array_equal(np.array(v.genes)[k], before)
+    mated = made[3]
+    assert [v.variant_id for v in mated.parents] == [mated.origin.variant_id, *list(mated.variants[0].parents)[1:]]
+    with pytest.raises(ValidationError, match="no gene or group named 'rake'"):
+        client.lock(sid, ["rake"])
+    assert list(client.session(sid).session.locked_genes) == list(session.locked_genes)
 
 
 class _Terminal:

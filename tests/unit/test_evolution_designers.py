@@ -19,7 +19,6 @@ from loom import ValidationError
 from loom.models.evolution import (
     MAX_COUNT,
     DryRun,
-    Gene,
     GeneSpec,
     ResamplesExhausted,
     Session,
