@@ -18,6 +18,8 @@ does not move at all and the displacement grows from the beltline as (v - v_belt
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from ._shapes import BaseSurface
@@ -40,12 +42,22 @@ def bone_weights(base: BaseSurface) -> np.ndarray:
     return wu[:, None] * rows[None, :]
 
 
+@functools.lru_cache(maxsize=32)
+def bone_displacement(base: BaseSurface) -> np.ndarray:
+    """The control net's displacement per unit of (s - 1): w(P) h(P) a, (nu, nv, 3).  The bone is linear in s,
+    so this is computed once per base surface (read-only)."""
+    control = base.surface.control
+    j0, j1 = joints(base)
+    a = (j1 - j0) / np.linalg.norm(j1 - j0)
+    h = (control[..., 2] - j0[2]) / a[2]
+    out = (bone_weights(base) * h)[..., None] * a
+    out.setflags(write=False)
+    return out
+
+
 def scale_bone(base: BaseSurface, scale: float) -> np.ndarray:
     """The control net with the B-pillar bone scaled by ``scale``: (nu, nv, 3)."""
     control = base.surface.control
     if scale == 1.0:
         return control.copy()
-    j0, j1 = joints(base)
-    a = (j1 - j0) / np.linalg.norm(j1 - j0)
-    h = (control[..., 2] - j0[2]) / a[2]
-    return control + ((scale - 1.0) * bone_weights(base) * h)[..., None] * a
+    return control + (scale - 1.0) * bone_displacement(base)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable, Mapping
 from typing import Any
 
@@ -28,6 +29,16 @@ MEDIA_TYPES = {"mesh_glb": "model/gltf-binary", "mesh_stl": "model/stl", "surfac
 #: Geometries kept per model instance (one per shape, bevel radius and bone scale; each computes its
 #: measuring matrices only when first measured).
 _CACHE_SIZE = 64
+
+
+@functools.lru_cache(maxsize=16)
+def _grid_bases(surface: Any, resolution: int) -> tuple[np.ndarray, np.ndarray]:
+    """The B-spline bases (R, nu) and (R, nv) of a surface on the uniform R x R grid (read-only)."""
+    t = np.linspace(0.0, 1.0, resolution)
+    nu, nv = surface.basis_u(t), surface.basis_v(t)
+    nu.setflags(write=False)
+    nv.setflags(write=False)
+    return nu, nv
 
 
 class DoorForm(Model):
@@ -148,29 +159,32 @@ class DoorForm(Model):
                         bevel_radius: float = DEFAULT_BEVEL_RADIUS) -> np.ndarray:
         """Sampled surfaces (B, R, R, 3) of B variants, each with its own lattice (B, 3 * nodes) and bone scale.
 
-        Each variant's deformed control net is C_s + Wc_s D (its bone's net and lattice
-        weights: small matrices, cached per scale); then one GEMM samples every net at
-        once with the base surface's grid matrix, which no deformer changes.
+        The same surfaces as ``geometry(shape, bevel, s).sample_batch`` one variant at a
+        time, batched: the bone is linear in s (C_s = C + (s - 1) dC), each variant's
+        lattice box is the bounding box of C_s grown by the margin, its Bernstein weights
+        Wc_s come from one vectorised evaluation, its deformed net is C_s + Wc_s D, and
+        the nets are sampled through the surface's tensor product, Nu C Nv^T, which no
+        deformer changes.
         """
+        from ._bone import bone_displacement
+        from ._ffd import bernstein
+
         d = np.asarray(lattices, dtype=float)
         b = d.shape[0]
-        d = d.reshape(b, -1, 3)
+        l, m, n = self.lattice_shape
+        d = d.reshape(b, l * m * n, 3)
         scales = np.asarray(b_pillar_scales, dtype=float).reshape(b)
-        geo = None
-        controls = None
-        for scale in dict.fromkeys(scales.tolist()):
-            geo = self.geometry(shape, bevel_radius, scale)
-            if controls is None:
-                controls = np.empty((b, geo.wc.shape[0], 3))
-            rows = np.flatnonzero(scales == scale)
-            controls[rows] = geo.control.reshape(1, -1, 3) + np.einsum("cn,bnk->bck", geo.wc, d[rows])
-        if geo is None or controls is None:
-            r = self.resolution
-            return np.empty((0, r, r, 3))
-        n = controls.shape[1]
-        out = geo.m_grid @ controls.transpose(1, 0, 2).reshape(n, 3 * b)
-        r = self.resolution
-        return out.reshape(r * r, b, 3).transpose(1, 0, 2).reshape(b, r, r, 3)
+        base = self.base(shape, bevel_radius)
+        c0 = base.surface.control.reshape(-1, 3)
+        control = c0[None] + (scales - 1.0)[:, None, None] * bone_displacement(base).reshape(1, -1, 3)
+        lo = control.min(axis=1, keepdims=True) - self.margin
+        hi = control.max(axis=1, keepdims=True) + self.margin
+        stw = ((control - lo) / (hi - lo)).reshape(-1, 3)
+        bx, by, bz = (bernstein(k - 1, stw[:, a]).reshape(b, -1, k) for a, k in enumerate((l, m, n)))
+        wc = (bx[..., :, None, None] * by[..., None, :, None] * bz[..., None, None, :]).reshape(b, -1, l * m * n)
+        deformed = (control + np.matmul(wc, d)).reshape(b, *base.surface.control.shape)
+        nu, nv = _grid_bases(base.surface, self.resolution)
+        return np.matmul(np.matmul(nu, deformed.transpose(0, 3, 1, 2)), nv.T).transpose(0, 2, 3, 1)
 
     # -- evaluation ----------------------------------------------------------------
     def evaluate(self, inputs: Mapping[str, Any]) -> dict[str, Any]:
