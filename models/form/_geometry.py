@@ -89,6 +89,36 @@ def _glass_sections(base: BaseSurface) -> np.ndarray:
     return np.array(out)
 
 
+@functools.lru_cache(maxsize=32)
+def _measure_matrices(base: BaseSurface) -> dict[str, np.ndarray]:
+    """The measuring matrices of a base surface: basis matrices at fixed parameters, the same for every bone
+    scale and lattice (the deformers move control points, not parameters)."""
+    surf = base.surface
+    edge = np.linspace(0.0, 1.0, 65)
+    sections = _glass_sections(base)
+    gu, gwu = gauss_nodes(surf.knots_u, 6)
+    gv, gwv = gauss_nodes(surf.knots_v, 6)
+    return {
+        "bottom": surf.grid_matrix(edge, np.array([0.0])),
+        "rear": surf.point_matrix(np.array([[1.0, base.v_belt], [1.0, 1.0]])),
+        "outline": surf.point_matrix(base.window_uv),
+        "outline_rear": surf.point_matrix(np.column_stack([np.ones(len(base.window_uv)),
+                                                           base.window_uv[:, 1]])),
+        "glass": surf.point_matrix(sections.reshape(-1, 2)),
+        "glass_shape": np.array(sections.shape[:2]),
+        "area_u": surf.grid_matrix(gu, gv, du=1),
+        "area_v": surf.grid_matrix(gu, gv, dv=1),
+        "area_weights": np.outer(gwu, gwv).ravel(),
+    }
+
+
+@functools.lru_cache(maxsize=32)
+def _check_matrices(surface: BSplineSurface) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The fold checks' basis matrices on the CHECK_SAMPLES grid: points, d/du, d/dv (per base surface)."""
+    c = np.linspace(0.0, 1.0, CHECK_SAMPLES)
+    return surface.grid_matrix(c, c), surface.grid_matrix(c, c, du=1), surface.grid_matrix(c, c, dv=1)
+
+
 @dataclass(eq=False)
 class FormGeometry:
     """A base surface with its bone scaled, its lattice and every matrix the outputs use."""
@@ -129,35 +159,17 @@ class FormGeometry:
     def faces(self) -> np.ndarray:
         return grid_faces(self.resolution, self.resolution)
 
-    @functools.cached_property
+    @property
     def _measures(self) -> dict[str, np.ndarray]:
-        surf = self.base.surface
-        edge = np.linspace(0.0, 1.0, 65)
-        sections = _glass_sections(self.base)
-        gu, gwu = gauss_nodes(surf.knots_u, 6)
-        gv, gwv = gauss_nodes(surf.knots_v, 6)
-        return {
-            "bottom": surf.grid_matrix(edge, np.array([0.0])),
-            "rear": surf.point_matrix(np.array([[1.0, self.base.v_belt], [1.0, 1.0]])),
-            "outline": surf.point_matrix(self.base.window_uv),
-            "outline_rear": surf.point_matrix(np.column_stack([np.ones(len(self.base.window_uv)),
-                                                               self.base.window_uv[:, 1]])),
-            "glass": surf.point_matrix(sections.reshape(-1, 2)),
-            "glass_shape": np.array(sections.shape[:2]),
-            "area_u": surf.grid_matrix(gu, gv, du=1),
-            "area_v": surf.grid_matrix(gu, gv, dv=1),
-            "area_weights": np.outer(gwu, gwv).ravel(),
-        }
+        return _measure_matrices(self.base)
 
     @functools.cached_property
     def _checks(self) -> dict[str, Any]:
         # Fold checks: the FFD Jacobian at the control points and at surface samples,
         # and the surface normal (S_v x S_u, outward) on a grid.
-        surf = self.base.surface
-        c = np.linspace(0.0, 1.0, CHECK_SAMPLES)
         flat = self.control.reshape(-1, 3)
-        points = np.vstack([flat, surf.with_control(self.control).grid(c, c).reshape(-1, 3)])
-        mu, mv = surf.grid_matrix(c, c, du=1), surf.grid_matrix(c, c, dv=1)
+        mg, mu, mv = _check_matrices(self.base.surface)
+        points = np.vstack([flat, mg @ flat])
         return {"points": points,
                 "w": [self.lattice.weights(points, axis=a) / self.lattice.size[a] for a in range(3)],
                 "mu": mu, "mv": mv, "normals0": np.cross(mv @ flat, mu @ flat)}

@@ -303,13 +303,20 @@ class BuildError(RuntimeError):
     """OCC could not build or export a valid solid."""
 
 
+#: One CadQuery build at a time in a process: CadQuery's multimethod dispatch resolves a call's signature on
+#: first use, and two threads doing that at once fail with DispatchError ("extrudeLinear: 0 methods found"),
+#: as a model host's concurrent evaluations did; CadQuery holds the GIL, so serializing costs nothing.
+_BUILD_LOCK = threading.Lock()
+
+
 def build(lay: Layout) -> Solids:
     """The solids of ``lay``, from :data:`CACHE` when an identical build was made before."""
     key = geometry_key(lay)
     cached = CACHE.get(key)
     if cached is not None:
         return cached
-    solids = _build(lay)
+    with _BUILD_LOCK:
+        solids = _build(lay)
     CACHE.put(key, solids)
     return solids
 
