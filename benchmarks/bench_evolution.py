@@ -7,16 +7,16 @@ and the trivial echo servicer of ``_common.py``, all on loopback.
 
 - A generation with phenotypes and meshes: MutateGeneration then
   ExpressVariants(PHENOTYPE_VIEW_FULL) — eight new variants plus the origin as nine
-  sampled surfaces (one GEMM) and nine GLBs.  Floor: a bare gRPC unary round
-  trip (echo).  Goal ≤ 20 ms.
-- A generation with verdicts: CheckVariants of a new generation — nine dry-run
-  propagations through form, glass (CadQuery), cost and ergonomics, eight at a
-  time.  Floor: one dry run of one variant through the same SolverClient.
-  Goal ≤ 1 s.
+  sampled surfaces (DoorForm.sample_variants) and nine GLBs.  Floor: a bare gRPC
+  unary round trip (echo).  Goal (issue 12) with the shipped spec ≤ 20 ms.
+- A generation with verdicts: CheckVariants of a new generation — eight dry-run
+  propagations through form, glass (CadQuery), cost and ergonomics, concurrently
+  (the origin's verdict carries over).  Floor: one dry run of one variant through
+  the same SolverClient.  Goal (issue 12) with the shipped spec ≤ 0.5 s.
 
-Both are measured with the lattice-only spec (the 60 lattice genes) and with
-examples/door/genes.yaml (the lattice and the B-pillar bone: every variant then
-has its own bone scale, so its own form geometry).
+Both are measured with the lattice genes alone (the shipped spec less its bone
+gene) and with examples/door/genes.yaml as shipped (styling handles, free lattice
+nodes and the B-pillar bone: every variant then has its own bone scale).
 """
 
 from __future__ import annotations
@@ -35,9 +35,13 @@ GENES = ROOT / "examples" / "door" / "genes.yaml"
 PROJECT = ROOT / "examples" / "door" / "project.yaml"
 
 
+#: The goals of issue 12, with the shipped spec: a generation with its nine meshes, and its verdicts (s).
+GOAL_PHENOTYPES, GOAL_VERDICTS = 0.020, 0.5
+
+
 def lattice_only() -> str:
     data = yaml.safe_load(GENES.read_text())
-    data["genes"] = [g for g in data["genes"] if not str(g["path"]).startswith("form.b_pillar_scale")]
+    data["genes"] = [g for g in data["genes"] if not str(g.get("path", "")).startswith("form.b_pillar_scale")]
     data["name"] = "door-lattice-only"
     return yaml.safe_dump(data)
 
@@ -76,7 +80,7 @@ def main() -> None:
             for _ in range(200):
                 ping(b"x")
             rows: list[tuple[str, list[float], float]] = []
-            for label, text in (("lattice only (60 genes)", lattice_only()), ("genes.yaml (60 + bone)", GENES.read_text())):
+            for label, text in (("lattice genes only", lattice_only()), ("genes.yaml as shipped", GENES.read_text())):
                 sid = evo.start(text, spec_name=label, seed=1, rate=1.0).session.session_id
 
                 def generation() -> None:
@@ -92,7 +96,7 @@ def main() -> None:
                 rows.append((f"phenotypes + 9 GLBs, {label}", gen, median(floor)))
 
             one_dry_run_floor: list[float] = []
-            for label, text in (("lattice only (60 genes)", lattice_only()), ("genes.yaml (60 + bone)", GENES.read_text())):
+            for label, text in (("lattice genes only", lattice_only()), ("genes.yaml as shipped", GENES.read_text())):
                 sid = evo.start(text, spec_name=label, seed=2, rate=1.0).session.session_id
                 evo.check(sid)  # warm: the glass model's first build, the caches
                 checks, floors = [], []
@@ -105,9 +109,13 @@ def main() -> None:
                 rows.append((f"verdicts, 9 dry runs, {label}", checks, median(floors)))
         print(f"floors: gRPC echo round trip {median(floor) * 1e3:.2f} ms; one dry run "
               f"{median(one_dry_run_floor) * 1e3:.0f} ms")
-        print(f"{'case':58s} {'median':>10s} {'spread (ms)':>22s} {'x floor':>8s}")
+        print(f"{'case':58s} {'median':>10s} {'spread (ms)':>22s} {'x floor':>8s}  goal")
         for name, xs, fl in rows:
-            print(f"{name:58s} {median(xs) * 1e3:8.1f} ms {fmt_spread(xs):>22s} {median(xs) / fl:8.1f}")
+            goal = ""
+            if "as shipped" in name:
+                limit = GOAL_PHENOTYPES if name.startswith("phenotypes") else GOAL_VERDICTS
+                goal = f"<= {limit * 1e3:g} ms: {'met' if median(xs) <= limit else 'NOT met'}"
+            print(f"{name:58s} {median(xs) * 1e3:8.1f} ms {fmt_spread(xs):>22s} {median(xs) / fl:8.1f}  {goal}")
         evo.close()
         solver.close()
     finally:

@@ -501,3 +501,51 @@ def test_the_demo_sheet_of_the_shipped_spec_at_rate_2_5_differs_visibly_between_
     assert min(pairs) > 0.01, np.round(diff, 3)  # every two variants differ in more than 1 % of the thumbnail
     same = thumbnail_differences(bench.contact_sheet(s.id), 3)
     assert np.all(np.diag(same) == 0.0)
+
+
+# -- the contract: additive fields and LockGenes ---------------------------------------------------------------------
+def test_the_contract_carries_handles_fixed_set_locks_parents_and_backoff(tmp_path):
+    import grpc
+
+    from loom.evolution.v1 import evolution_pb2 as epb
+    from loom.services.evolution import EvolutionServicer, SqliteSessionStore
+    from loom.services.evolution._servicer import spec_from_pb, spec_to_pb
+
+    class Context:
+        def peer(self) -> str:
+            return "ipv4:127.0.0.1:1"
+
+        def abort_with_status(self, status: grpc.Status) -> None:
+            raise RuntimeError(status)
+
+    spec = form_only(GENES)
+    archetype = form_only(ARCHETYPE)
+    for s in (spec, archetype):
+        assert spec_from_pb(spec_to_pb(s)).to_dict() == s.to_dict()  # every field through the wire and back
+    store = SqliteSessionStore.in_folder(tmp_path)
+    servicer = EvolutionServicer(door_workbench(tmp_path))
+    servicer.workbench.store = store
+    started = servicer.StartSession(epb.StartSessionRequest(spec=spec_to_pb(spec), seed=4, variant_count=24), Context())
+    sid = started.session.session_id
+    assert len(started.generation.variants) == 24 and len(started.session.spec.genes[0].moves) == 6
+    assert list(started.session.spec.fixed) == list(spec.fixed)
+    locked = servicer.LockGenes(epb.LockGenesRequest(session_id=sid, lock=["beltline_wedge", "roof_crown"],
+                                                     unlock=["roof_crown"]), Context()).session
+    assert list(locked.locked_genes) == ["beltline_wedge"]
+    with pytest.raises(RuntimeError, match="no gene or group named 'nope'"):
+        servicer.LockGenes(epb.LockGenesRequest(session_id=sid, lock=["nope"]), Context())
+    mated = servicer.MateVariants(epb.MateVariantsRequest(session_id=sid, parents=["3", "17"]), Context()).generation
+    assert [v.variant_id for v in mated.parents] == ["1.0", "0.17"] and len(mated.variants) == 8
+    k = spec.resolve(["beltline_wedge"])[0]
+    assert all(v.genes[k] == started.generation.origin.genes[k] for v in mated.variants)
+    # a restart reads the locks back from the store
+    again = EvolutionServicer(door_workbench(tmp_path))
+    again.workbench.store = store
+    got = again.GetSession(epb.GetSessionRequest(session_id=sid), Context())
+    assert list(got.session.locked_genes) == ["beltline_wedge"] and len(got.generation.parents) == 2
+    sheet = servicer.RenderContactSheet(epb.RenderContactSheetRequest(session_id=sid, generation=0), Context())
+    from PIL import Image
+
+    width, height = Image.open(io.BytesIO(sheet.image.data)).size
+    assert width == 5 * 340  # 24 variants: a 5 x 5 sheet, 3.4 in a cell at 100 dpi
+    store.close()
