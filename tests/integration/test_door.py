@@ -91,7 +91,7 @@ def test_bad_door_inputs_are_named_and_change_nothing(door):
     with pytest.raises(ValidationError) as err:
         door.client.propagate({"glass.thickness": "-1 mm"})
     assert err.value.problems == ["glass.thickness: -1 mm is below the minimum 3 mm"]
-    folded = np.zeros((5, 2, 2, 3))
+    folded = np.zeros_like(before["form.lattice"])  # the project's lattice shape (5 x 2 x 3 nodes)
     folded[2, 1, :, 1] = -0.6  # the middle outer nodes pushed through the inner layer: the lattice folds
     with pytest.raises(AnalysisError, match=r"^form.lattice: the deformation folds space: the Jacobian") as err:
         door.client.propagate({"form.lattice": folded})
