@@ -18,7 +18,9 @@ x-model: &model
 services:
   form:
     <<: *model
-    command: [python, -m, loom.services.model_host, --model, "loom.models.form:DoorForm", --name, form, --port, "50071"]
+    # the lattice of examples/door/project.yaml (3 node rows: sill, beltline, roof rail), which genes.yaml moves
+    command: [python, -m, loom.services.model_host, --model, "loom.models.form:DoorForm", --name, form, --port, "50071",
+              --options, '{"lattice_shape": [5, 2, 3]}']
     environment: {LOOM_TLS_CERT: /run/secrets/form.crt, LOOM_TLS_KEY: /run/secrets/form.key, LOOM_TLS_CA: /run/secrets/ca.crt}
     secrets: [ca.crt, form.crt, form.key]
   glass:

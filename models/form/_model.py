@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable, Mapping
 from typing import Any
 
@@ -12,7 +13,7 @@ from loom import AnalysisError, Blob, Model, ValueType
 from . import _shapes
 from ._export import glb_bytes, step_bytes, stl_bytes
 from ._ffd import DEFAULT_MARGIN, DEFAULT_SHAPE
-from ._geometry import DEFAULT_RESOLUTION, FormGeometry
+from ._geometry import DEFAULT_RESOLUTION, FLAT_GLASS_RADIUS, FormGeometry
 
 #: Options and their defaults.
 DEFAULT_B_PILLAR_WIDTH = 0.08
@@ -25,8 +26,19 @@ MAX_DISPLACEMENT = 1.0
 GEOMETRY_INPUTS = ("lattice", "b_pillar_scale", "shape", "bevel_radius")
 SHAPES = ("door", "archetype")
 MEDIA_TYPES = {"mesh_glb": "model/gltf-binary", "mesh_stl": "model/stl", "surface_step": "model/step"}
-#: Geometries kept per model instance (one per shape, bevel radius and bone scale).
-_CACHE_SIZE = 16
+#: Geometries kept per model instance (one per shape, bevel radius and bone scale; each computes its
+#: measuring matrices only when first measured).
+_CACHE_SIZE = 64
+
+
+@functools.lru_cache(maxsize=16)
+def _grid_bases(surface: Any, resolution: int) -> tuple[np.ndarray, np.ndarray]:
+    """The B-spline bases (R, nu) and (R, nv) of a surface on the uniform R x R grid (read-only)."""
+    t = np.linspace(0.0, 1.0, resolution)
+    nu, nv = surface.basis_u(t), surface.basis_v(t)
+    nu.setflags(write=False)
+    nv.setflags(write=False)
+    return nu, nv
 
 
 class DoorForm(Model):
@@ -100,9 +112,10 @@ class DoorForm(Model):
         out("window_height", "m", "z extent of the window opening.")
         out("window_width", "m", "x extent of the window opening.")
         out("glass_radius", "m", "Radius of the circle fitted to vertical (y-z) sections of the window region: the "
-                                 "side glass's tumblehome radius; 1000 m for a flat or inward-curving region.")
+                                 "side glass's tumblehome radius; 100 m (the glass subsystem's flattest) for a region that is "
+                                 "flatter, flat or curving inward.", maximum=FLAT_GLASS_RADIUS)
         out("glass_curvature", "1/m", "Signed curvature of the window's vertical sections (positive: bulging "
-                                      "outward); 1 / glass_radius where that is below 1000 m.")
+                                      "outward); 1 / glass_radius where that is below 100 m.")
         out("surface_area", "m**2", "Area of the surface.")
         out("bbox", "m", "Bounding box of the surface: min corner, max corner.", type=ValueType.ARRAY, shape=(2, 3))
         out("control_net", "m", "The deformed control net of the B-spline surface (nu, nv, 3).",
@@ -141,6 +154,37 @@ class DoorForm(Model):
         it); the faces of every sampled surface are ``geometry(...).faces``.
         """
         return self.geometry(shape, bevel_radius, b_pillar_scale).sample_batch(genes)
+
+    def sample_variants(self, lattices: np.ndarray, b_pillar_scales: np.ndarray, *, shape: str = "door",
+                        bevel_radius: float = DEFAULT_BEVEL_RADIUS) -> np.ndarray:
+        """Sampled surfaces (B, R, R, 3) of B variants, each with its own lattice (B, 3 * nodes) and bone scale.
+
+        The same surfaces as ``geometry(shape, bevel, s).sample_batch`` one variant at a
+        time, batched: the bone is linear in s (C_s = C + (s - 1) dC), each variant's
+        lattice box is the bounding box of C_s grown by the margin, its Bernstein weights
+        Wc_s come from one vectorised evaluation, its deformed net is C_s + Wc_s D, and
+        the nets are sampled through the surface's tensor product, Nu C Nv^T, which no
+        deformer changes.
+        """
+        from ._bone import bone_displacement
+        from ._ffd import bernstein
+
+        d = np.asarray(lattices, dtype=float)
+        b = d.shape[0]
+        l, m, n = self.lattice_shape
+        d = d.reshape(b, l * m * n, 3)
+        scales = np.asarray(b_pillar_scales, dtype=float).reshape(b)
+        base = self.base(shape, bevel_radius)
+        c0 = base.surface.control.reshape(-1, 3)
+        control = c0[None] + (scales - 1.0)[:, None, None] * bone_displacement(base).reshape(1, -1, 3)
+        lo = control.min(axis=1, keepdims=True) - self.margin
+        hi = control.max(axis=1, keepdims=True) + self.margin
+        stw = ((control - lo) / (hi - lo)).reshape(-1, 3)
+        bx, by, bz = (bernstein(k - 1, stw[:, a]).reshape(b, -1, k) for a, k in enumerate((l, m, n)))
+        wc = (bx[..., :, None, None] * by[..., None, :, None] * bz[..., None, None, :]).reshape(b, -1, l * m * n)
+        deformed = (control + np.matmul(wc, d)).reshape(b, *base.surface.control.shape)
+        nu, nv = _grid_bases(base.surface, self.resolution)
+        return np.matmul(np.matmul(nu, deformed.transpose(0, 3, 1, 2)), nv.T).transpose(0, 2, 3, 1)
 
     # -- evaluation ----------------------------------------------------------------
     def evaluate(self, inputs: Mapping[str, Any]) -> dict[str, Any]:
