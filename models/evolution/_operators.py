@@ -48,8 +48,8 @@ def reflect(x: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
     inside = (x >= lo) & (x <= hi)
     if inside.all():
         return x.copy()
-    out = np.where(inside, x, lo)
-    fold = ~inside & (w > 0)
+    out = np.where(inside, x, np.where(x > hi, hi, lo))  # the nearest bound, for ranges too narrow to fold in
+    fold = ~inside & (0.5 * w > 0)  # a range of a denormal's width has no half: its bounds are as good as one
     mid, half = 0.5 * (lo[fold] + hi[fold]), 0.5 * w[fold]
     # the offset u from the middle folded by a triangle wave of period 4 half, computed on |u| so that it is
     # exactly odd in u (mirrored genes stay exact mirror images)

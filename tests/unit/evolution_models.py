@@ -41,4 +41,4 @@ class Vase(Model):
         dz = h / (r.size - 1)
         volume = float(np.sum(np.pi * dz / 3 * (r[:-1] ** 2 + r[:-1] * r[1:] + r[1:] ** 2)))
         return {"volume": volume,
-                "mesh_glb": Blob("model/gltf-binary", glb_bytes(vertices, indices.tobytes(), int(indices.max())))}
+                "mesh_glb": Blob("model/gltf-binary", glb_bytes(vertices, indices.tobytes(), name="vase"))}

@@ -31,6 +31,7 @@ from loom.models.evolution import (
     spec_from_dict,
 )
 from loom.models.evolution._spec import matches
+from loom.models.form._gltf import model_from_gltf
 
 ROOT = Path(__file__).resolve().parents[2]
 GENES = ROOT / "examples" / "door" / "genes.yaml"
@@ -430,7 +431,8 @@ def test_a_second_non_door_model_evolves_and_expresses_its_artifacts(tmp_path):
         radii = np.asarray(p.values["vase.radii"])
         mesh = trimesh.load(io.BytesIO(p.artifacts[0].data), file_type="glb", process=False)
         mesh = next(iter(mesh.geometry.values()))
-        ring = np.linalg.norm(np.asarray(mesh.vertices)[:, :2], axis=1).reshape(4, SEGMENTS)
+        model = model_from_gltf(np.asarray(mesh.vertices))  # glTF is Y-up: back in the model's frame (Z up)
+        ring = np.linalg.norm(model[:, :2], axis=1).reshape(4, SEGMENTS)
         assert np.allclose(ring, radii[:, None], atol=1e-6)  # float32 in the GLB
     assert len({tuple(np.round(p.values["vase.radii"], 9)) for p in phenotypes}) == 9
     assert gen.origin.parents[0] == "0.0"

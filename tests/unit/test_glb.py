@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from loom.models.form import DoorForm
 from loom.models.form import _shapes
@@ -33,7 +34,9 @@ def to_gltf(p: np.ndarray) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def form() -> DoorForm:
-    return DoorForm()
+    """The door project's form model: its options (the lattice shape genes.yaml moves) from the project file."""
+    options = yaml.safe_load((EXAMPLES / "door" / "project.yaml").read_text())["models"]["form"].get("options", {})
+    return DoorForm(**options)
 
 
 @pytest.fixture(scope="module")
@@ -294,7 +297,8 @@ def test_the_grid_shortcut_gives_the_normals_of_the_general_path(form):
     from loom.models.form import _gltf
 
     geo = form.geometry(b_pillar_scale=1.2)
-    grid = geo.sample_batch(np.random.default_rng(1).uniform(-0.03, 0.03, (1, 60)))[0].reshape(-1, 3)
+    genes = int(np.prod(form.interface["lattice"].shape))  # every coordinate of every lattice node
+    grid = geo.sample_batch(np.random.default_rng(1).uniform(-0.03, 0.03, (1, genes)))[0].reshape(-1, 3)
     faces = geo.faces
     shuffled = faces[np.random.default_rng(2).permutation(len(faces))]
     a, b = mesh_of(_gltf.glb(grid, faces, name="grid")), mesh_of(_gltf.glb(grid, shuffled, name="shuffled"))
