@@ -205,6 +205,14 @@ def test_the_wheel_holds_every_module_of_the_tree_and_the_code_generated_by_the_
             if "__pycache__" in relative.parts or _generated(path) or (folder == "loom" and relative.parts[0] in mapped):
                 continue
             expected.add("/".join([*package.split("."), *relative.parts]))
+    # package data: the files pyproject.toml's package-data names, found in the tree by its globs (`loom web`'s pages)
+    for package, patterns in PYPROJECT["tool"]["setuptools"].get("package-data", {}).items():
+        mapped_as = max((p for p in package_dir if package == p or package.startswith(p + ".")), key=len)
+        folder = ROOT / package_dir[mapped_as] / Path(*package[len(mapped_as):].split(".")[1:])
+        for pattern in patterns:
+            for path in folder.glob(pattern):
+                if path.is_file():
+                    expected.add("/".join([*package.split("."), *path.relative_to(folder).parts]))
     for proto in (ROOT / "proto" / "loom").rglob("*.proto"):
         stem = proto.relative_to(ROOT / "proto").with_suffix("").as_posix()
         expected |= {f"{stem}_pb2.py", f"{stem}_pb2_grpc.py", f"{stem}_pb2.pyi"}
