@@ -607,6 +607,9 @@ def _parser() -> argparse.ArgumentParser:
     from ._evolve import register as register_evolve
 
     register_evolve(sub)  # loom evolve serve | start GENES | mutate | rank | mate | undo | commit | sheet
+    from ._scan import register as register_scan
+
+    register_scan(sub)  # loom scan fit POINTS
     return parser
 
 

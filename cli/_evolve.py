@@ -4,6 +4,7 @@
     loom evolve start GENES.yaml         a new session; prints generation 0
     loom evolve mutate | rank 3+ 5- | select 4 | mate 2 7 | undo [G]
     loom evolve check | commit 4 | sheet -o sheet.png | lineage | show | sessions
+    loom evolve export 3.4 --format step|stl|glb -o FILE [--printable] [--scale 1:10]   a variant as a file
     loom evolve stop                     stop the background service
     loom evolve                          an interactive loop of the same commands
 
@@ -231,9 +232,15 @@ def cmd_start(args) -> int:  # noqa: ANN001
         text = spec_path.read_text()
     except OSError as exc:
         raise LoomError(f"{args.genes}: cannot read ({exc.strerror})") from exc
+    seed_step = None
+    if getattr(args, "seed_step", ""):  # issue 12, item 7: the bytes travel, never a path on the server
+        try:
+            seed_step = Path(args.seed_step).read_bytes()
+        except OSError as exc:
+            raise LoomError(f"{args.seed_step}: cannot read ({exc.strerror})") from exc
     with _client(args) as client:
         r = client.start(text, spec_name=spec_path.name, seed=args.seed, rate=args.rate, count=args.count,
-                         check=args.check, author=args.author)
+                         check=args.check, author=args.author, seed_step=seed_step)
     args.session = r.session.session_id
     if args.json:
         _show.print_json({"session": r.session.session_id, "seed": r.session.seed,
@@ -372,6 +379,57 @@ def cmd_lineage(args) -> int:  # noqa: ANN001
     return 0
 
 
+# -- exporting a variant (issue 12, item 6) -------------------------------------------------------------------------
+#: Export formats by file suffix, for `export -o FILE` without --format.
+EXPORT_SUFFIXES = {".step": "step", ".stp": "step", ".stl": "stl", ".glb": "glb"}
+
+
+def cmd_export(args) -> int:  # noqa: ANN001
+    """A variant's form as a file, nothing committed: STEP (exact surface, m), STL (mm) or GLB (m); printable."""
+    from loom.models.form import parse_scale
+
+    from . import _show
+
+    fmt = args.format
+    if not fmt:
+        fmt = EXPORT_SUFFIXES.get(Path(args.output).suffix.lower()) if args.output else None
+        if fmt is None:
+            raise LoomError(f"export: give --format step, stl or glb (or an -o file ending in "
+                            f"{', '.join(EXPORT_SUFFIXES)}), not {args.output or 'nothing'}")
+    scale = parse_scale(args.scale) if args.scale else None
+    r = _with_session(args, lambda c, s: c.export(s, args.variant, format=fmt, printable=args.printable,
+                                                  scale=scale, wall_thickness_mm=args.thickness,
+                                                  resolution=args.resolution))
+    out = Path(args.output or f"variant-{r.variant_id}.{fmt}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_bytes(r.file.data)
+    solid = args.printable or scale is not None
+    if args.json:
+        _show.print_json({"variant": r.variant_id, "file": str(out), "format": fmt, "media_type": r.file.media_type,
+                          "size_bytes": len(r.file.data), "sha256": r.file.sha256, "printable": solid,
+                          "scale": args.scale or "1:1"})
+    else:
+        what = (f"a printable solid at {args.scale or '1:1'}" if solid else
+                {"step": "the exact surface", "stl": "the skin", "glb": "the skin"}[fmt])
+        unit = {"step": "m", "stl": "mm", "glb": "m"}[fmt]
+        _show.console.print(f"wrote variant {r.variant_id} as {fmt.upper()} ({what}, {unit}) to {out} "
+                            f"({len(r.file.data)} bytes)")
+    return 0
+
+
+def _add_export(add) -> None:  # noqa: ANN001
+    p = add("export", cmd_export, "a variant's form as a file, without committing it (STEP m, STL mm, GLB m)")
+    p.add_argument("variant", metavar="N|G.N")
+    p.add_argument("--format", choices=["step", "stl", "glb"], default=None,
+                   help="default: from the -o file's suffix")
+    p.add_argument("-o", "--output", default="", help="the file (default: variant-G.N.FORMAT here)")
+    p.add_argument("--printable", action="store_true",
+                   help="the skin thickened inward into a closed, watertight solid (stl, glb)")
+    p.add_argument("--scale", default="", help="model:real, e.g. 1:10 (implies --printable)")
+    p.add_argument("--thickness", type=float, default=None, help="wall thickness of the print, mm (default 2)")
+    p.add_argument("--resolution", type=int, default=None, help="samples per direction of the solid (default 96)")
+
+
 # -- the interactive loop -------------------------------------------------------------------------------------------
 HELP = """commands: start GENES [--seed N] | mutate [--rate R] | rate R | rank 3+ 5- ... | select N
           mate 2 7 [--average] [--weights 2,1] | undo [G] | check | commit N | sheet [-o FILE]
@@ -476,6 +534,8 @@ def _add_start(sub) -> None:  # noqa: ANN001
     s.add_argument("--check", action="store_true", help="check every new generation by dry runs as it is made")
     s.add_argument("--author", default="cli")
     s.add_argument("--json", action="store_true", help="machine-readable output")
+    s.add_argument("--seed-step", default="", metavar="STEP",
+                   help="a designer's surface (STEP, one B-spline face) as the origin; the lattice is built around it")
 
 
 def _add_operations(sub) -> None:  # noqa: ANN001
@@ -523,6 +583,7 @@ def _add_operations(sub) -> None:  # noqa: ANN001
     p = add("show", cmd_show, "a generation: its variants, parents and verdicts")
     p.add_argument("--generation", type=int, default=None)
     add("sessions", cmd_sessions, "every session the service keeps")
+    _add_export(add)
 
 
 def register(sub) -> None:  # noqa: ANN001

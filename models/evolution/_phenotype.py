@@ -50,14 +50,15 @@ class FormPhenotype:
         inputs = [self.inputs(session, v.genes) for v in variants]
         spec = self.form.interface
         keys = [(str(i.get("shape", spec["shape"].default)), float(i.get("bevel_radius", spec["bevel_radius"].default)),
-                 float(i.get("b_pillar_scale", spec["b_pillar_scale"].default))) for i in inputs]
+                 float(i.get("b_pillar_scale", spec["b_pillar_scale"].default)), _seed_key(i)) for i in inputs]
         r = self.form.resolution
         out = np.empty((len(variants), r, r, 3))
         for key in dict.fromkeys(keys):
             rows = [k for k, kk in enumerate(keys) if kk == key]
             lattices = np.array([np.asarray(inputs[k].get("lattice", spec["lattice"].default), dtype=float).ravel()
                                  for k in rows])
-            out[rows] = self.form.sample_batch(lattices, shape=key[0], bevel_radius=key[1], b_pillar_scale=key[2])
+            out[rows] = self.form.sample_batch(lattices, shape=key[0], bevel_radius=key[1], b_pillar_scale=key[2],
+                                               seed_surface=inputs[rows[0]].get("seed_surface"))
         return out
 
     def faces(self, session: Session) -> np.ndarray:
@@ -65,7 +66,8 @@ class FormPhenotype:
         spec = self.form.interface
         return self.form.geometry(str(i.get("shape", spec["shape"].default)),
                                   float(i.get("bevel_radius", spec["bevel_radius"].default)),
-                                  float(i.get("b_pillar_scale", spec["b_pillar_scale"].default))).faces
+                                  float(i.get("b_pillar_scale", spec["b_pillar_scale"].default)),
+                                  i.get("seed_surface")).faces
 
     def meshes(self, session: Session, samples: np.ndarray, names: Sequence[str] = ()) -> list[bytes]:
         """One GLB per sampled surface (the grid's triangles, shared), written directly: no trimesh on this path."""
@@ -85,6 +87,12 @@ class FormPhenotype:
             return self.form.evaluate_outputs(self.inputs(session, variant.genes), ["window_outline"])["window_outline"]
         except LoomError:
             return None
+
+
+def _seed_key(inputs: Mapping[str, Any]) -> str:
+    """The seed surface's hash ("" for none): variants of one seed share a geometry (issue 12, item 7)."""
+    seed = inputs.get("seed_surface")
+    return seed.sha256 if seed is not None and getattr(seed, "data", b"") else ""
 
 
 def glb_bytes(vertices: np.ndarray, indices: bytes, top_index: int, *, name: str = "") -> bytes:

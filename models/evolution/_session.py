@@ -175,6 +175,9 @@ class Session:
     created_at: float = field(default_factory=time.time)
     generations: list[Generation] = field(default_factory=list)
     head: int = -1
+    #: Values the session sets besides the genes, in every change set (a seeded session's phenotype shape and
+    #: seed surface, issue 12 item 7); empty for a session over the project's own values.
+    pinned: dict[str, Any] = field(default_factory=dict)
 
     # -- reading -------------------------------------------------------------------
     @property
@@ -221,6 +224,7 @@ class Session:
                 out[path] = arr
             else:
                 out[path] = float(g[pos[-1]])
+        out.update(self.pinned)
         return out
 
     def start_genes(self) -> np.ndarray:
@@ -429,7 +433,8 @@ class Session:
         """Everything but the generations, as plain data."""
         return {"id": self.id, "seed": self.seed, "spec": self.spec.to_dict(), "base": _jsonable(self.base),
                 "base_revision": self.base_revision, "author": self.author, "check": self.check,
-                "momentum": self.momentum, "created_at": self.created_at}
+                "momentum": self.momentum, "created_at": self.created_at,
+                **({"pinned": _pinned_to_json(self.pinned)} if self.pinned else {})}
 
     @classmethod
     def from_header(cls, d: Mapping[str, Any], generations: Sequence[Mapping[str, Any]], head: int) -> Session:
@@ -438,7 +443,8 @@ class Session:
                 for k, v in d["base"].items()}
         return cls(str(d["id"]), int(d["seed"]), spec, base, int(d["base_revision"]), str(d["author"]),
                    bool(d["check"]), float(d["momentum"]), float(d["created_at"]),
-                   [Generation.from_dict(g) for g in generations], int(head))
+                   [Generation.from_dict(g) for g in generations], int(head),
+                   _pinned_from_json(d.get("pinned", {})))
 
 
 def _plain(value: Any) -> Any:
@@ -459,6 +465,37 @@ def _jsonable(values: Mapping[str, Any]) -> dict[str, Any]:
             out[k] = {"array": v.tolist()}
         elif isinstance(v, (np.floating, np.integer, np.bool_)):
             out[k] = v.item()
+        else:
+            out[k] = v
+    return out
+
+
+def _pinned_to_json(values: Mapping[str, Any]) -> dict[str, Any]:
+    """Pinned values as JSON: blobs as their media type and base64 bytes, the rest as :func:`_jsonable`."""
+    import base64
+
+    from loom import Blob
+
+    out = {}
+    for k, v in values.items():
+        if isinstance(v, Blob):
+            out[k] = {"blob": v.media_type, "base64": base64.b64encode(v.data).decode("ascii")}
+        else:
+            out.update(_jsonable({k: v}))
+    return out
+
+
+def _pinned_from_json(data: Mapping[str, Any]) -> dict[str, Any]:
+    import base64
+
+    from loom import Blob
+
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        if isinstance(v, dict) and "blob" in v:
+            out[k] = Blob(str(v["blob"]), base64.b64decode(v["base64"]))
+        elif isinstance(v, dict) and "array" in v:
+            out[k] = np.array(v["array"], dtype=float)
         else:
             out[k] = v
     return out

@@ -165,8 +165,12 @@ class Workbench:
         return cached
 
     def start(self, spec: GeneSpec, *, seed: int | None = None, rate: float = DEFAULT_RATE, count: int | None = None,
-              check: bool = False, author: str = "", momentum: float | None = None) -> Session:
-        """A new session over ``spec``, starting from the project's head values; its generation 0 made."""
+              check: bool = False, author: str = "", momentum: float | None = None,
+              seed_surface: Blob | None = None) -> Session:
+        """A new session over ``spec``, starting from the project's head values; its generation 0 made.
+
+        With ``seed_surface`` (a STEP file's bytes: one B-spline face) the phenotype model's base is that
+        surface and its lattice and bone start undeformed (see :func:`._seed.seed_values`)."""
         interfaces, free, runs = self.network.interfaces()
         with self._guard:
             self._interfaces = interfaces
@@ -179,10 +183,16 @@ class Workbench:
         if spec.phenotype:
             paths += [f"{spec.phenotype}.{p}" for p in FORM_INPUTS if f"{spec.phenotype}.{p}" not in paths]
         revision, base = self.network.read(paths)
+        pinned: dict[str, Any] = {}
+        if seed_surface is not None:
+            from ._seed import seed_values
+
+            base, pinned = seed_values(spec, interfaces, base, seed_surface, free)
         if seed is None:
             seed = secrets.randbits(63)
         session = Session(id=uuid.uuid4().hex[:12], seed=int(seed), spec=spec, base=base, base_revision=revision,
-                          author=author, check=check, **({} if momentum is None else {"momentum": float(momentum)}))
+                          author=author, check=check, pinned=pinned,
+                          **({} if momentum is None else {"momentum": float(momentum)}))
         gen = session.start(rate=rate, count=count, check=self._checker(session) if check else None)
         self.store.save_header(session)
         self._record(session, gen, "start", gen.settings)
@@ -333,3 +343,24 @@ class Workbench:
         """The session's log, oldest first (see :meth:`SessionStore.operations`); NotFoundError if unknown."""
         self.session(session_id)
         return self.store.operations(session_id, offset=offset, limit=limit)
+
+    # -- exporting (issue 12, item 6) ----------------------------------------------------
+    def export(self, session_id: str, ref: str, *, format: str, printable: bool = False,  # noqa: A002
+               scale: float | None = None, thickness_mm: float | None = None,
+               resolution: int | None = None) -> tuple[Variant, Blob]:
+        """A variant's form as a file, nothing committed (see :func:`loom.models.form.export_form`).
+
+        NotFoundError for an unknown session or variant; ValidationError for a spec without a phenotype
+        model or settings that do not fit the format; AnalysisError for a form the lattice folds.
+        """
+        from loom.models.form import export_form
+        from loom.models.form._printable import DEFAULT_PRINT_RESOLUTION, DEFAULT_WALL_MM
+
+        s = self.session(session_id)
+        v = s.variant(ref)
+        p = self.phenotype(s)
+        blob = export_form(p.form, p.inputs(s, v.genes), format=format, printable=printable, scale=scale,
+                           thickness_mm=DEFAULT_WALL_MM if thickness_mm is None else thickness_mm,
+                           resolution=DEFAULT_PRINT_RESOLUTION if resolution is None else resolution,
+                           name=f"variant-{v.id}")
+        return v, blob

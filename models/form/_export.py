@@ -23,9 +23,15 @@ def trimesh_of(vertices: np.ndarray, faces: np.ndarray):  # -> trimesh.Trimesh
     return trimesh.Trimesh(vertices=np.asarray(vertices, dtype=float).reshape(-1, 3), faces=faces, process=False)
 
 
+#: STL carries no unit; every STL Loom writes is in millimetres (the slicers' and the CAD convention, and
+#: the glass model's), so a door and its glass open together at the same size.
+STL_UNIT_PER_M = 1000.0
+
+
 def stl_bytes(vertices: np.ndarray, faces: np.ndarray) -> bytes:
-    """A binary STL of the triangulated grid."""
-    return bytes(trimesh_of(vertices, faces).export(file_type="stl"))
+    """A binary STL of the triangles, in millimetres: ``vertices`` (n, 3) in metres."""
+    mm = np.asarray(vertices, dtype=float).reshape(-1, 3) * STL_UNIT_PER_M
+    return bytes(trimesh_of(mm, faces).export(file_type="stl"))
 
 
 def glb_bytes(vertices: np.ndarray, faces: np.ndarray) -> bytes:

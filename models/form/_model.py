@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Iterable, Mapping
 from typing import Any
 
@@ -22,8 +23,10 @@ DEFAULT_BEVEL_RADIUS = 0.05
 B_PILLAR_SCALE_RANGE = (0.5, 2.0)
 MAX_DISPLACEMENT = 1.0
 #: The inputs every geometric output depends on.
-GEOMETRY_INPUTS = ("lattice", "b_pillar_scale", "shape", "bevel_radius")
-SHAPES = ("door", "archetype")
+GEOMETRY_INPUTS = ("lattice", "b_pillar_scale", "shape", "bevel_radius", "seed_surface")
+#: "seed": a designer's surface (the input seed_surface, STEP) as the base, thesis §3.2.2.
+SHAPES = ("door", "archetype", "seed")
+STEP_MEDIA_TYPE = "model/step"
 MEDIA_TYPES = {"mesh_glb": "model/gltf-binary", "mesh_stl": "model/stl", "surface_step": "model/step"}
 #: Geometries kept per model instance (one per shape, bevel radius and bone scale).
 _CACHE_SIZE = 16
@@ -65,7 +68,7 @@ class DoorForm(Model):
         box = o.get("archetype_box")
         self.archetype_box = door.surface.bbox() if box is None else np.asarray(box, dtype=float).reshape(2, 3)
         max_bevel = _shapes.max_bevel(self.archetype_box, _shapes.archetype_belt(self.archetype_box))
-        self._cache: dict[tuple[str, float, float], FormGeometry] = {}
+        self._cache: dict[tuple[str, float, float, str], FormGeometry] = {}
 
         self.add_input("lattice", type=ValueType.ARRAY, unit="m", shape=(*self.lattice_shape, 3),
                        default=np.zeros((*self.lattice_shape, 3)), minimum=-MAX_DISPLACEMENT,
@@ -83,6 +86,13 @@ class DoorForm(Model):
                        maximum=max_bevel,
                        description="Radius of the archetype box's rounded edges (its one gene); used when "
                                    "shape is 'archetype'.")
+        self.add_input("seed_surface", type=ValueType.BLOB, media_type=STEP_MEDIA_TYPE,
+                       default=Blob(STEP_MEDIA_TYPE, b""),
+                       description="A designer's surface as the base when shape is 'seed' (thesis 3.2.2): a STEP "
+                                   "file holding one B-spline face of degree 3 or less, in any unit, parameterised "
+                                   "like the door (u rearward, v up); the lattice is built around its control net "
+                                   "and the measurements read the door's features (beltline, window) at the same "
+                                   "parameters. Ignored for the other shapes.")
 
         def out(name: str, unit: str, description: str, **kw: Any) -> None:
             self.add_output(name, unit=unit, depends_on=GEOMETRY_INPUTS, description=description, **kw)
@@ -109,24 +119,46 @@ class DoorForm(Model):
             type=ValueType.ARRAY, shape=(-1, -1, 3))
         for name, media in MEDIA_TYPES.items():
             what = {"mesh_glb": "Triangle mesh of the sampled surface (binary glTF), for viewing.",
-                    "mesh_stl": "Triangle mesh of the sampled surface (binary STL).",
+                    "mesh_stl": "Triangle mesh of the sampled surface (binary STL, millimetres).",
                     "surface_step": "The exact B-spline surface as one face (STEP AP214, metres)."}[name]
             out(name, "", what, type=ValueType.BLOB, media_type=media)
 
     # -- geometry ------------------------------------------------------------------
-    def base(self, shape: str = "door", bevel_radius: float = DEFAULT_BEVEL_RADIUS) -> _shapes.BaseSurface:
-        """The undeformed base surface for ``shape``."""
+    def base(self, shape: str = "door", bevel_radius: float = DEFAULT_BEVEL_RADIUS,
+             seed_surface: Blob | bytes | None = None) -> _shapes.BaseSurface:
+        """The undeformed base surface for ``shape`` (for "seed", read from the STEP ``seed_surface``)."""
         if shape == "archetype":
             return _shapes.archetype(self.archetype_box, bevel_radius, self.b_pillar_width)
+        if shape == "seed":
+            return self._seed_base(seed_surface)
         return _shapes.door(self.b_pillar_width)
 
+    def _seed_base(self, seed_surface: Blob | bytes | None) -> _shapes.BaseSurface:
+        from ._step_read import StepSurfaceError, read_step_surface
+
+        data = seed_surface.data if isinstance(seed_surface, Blob) else bytes(seed_surface or b"")
+        who = f"{self._who}.seed_surface"
+        if not data:
+            raise AnalysisError(self._who, f"{who}: empty; shape 'seed' needs a STEP surface",
+                                metadata={"input": "seed_surface"})
+        try:
+            surface = read_step_surface(data, name=who)
+        except StepSurfaceError as exc:
+            raise AnalysisError(self._who, "; ".join(exc.problems), metadata={"input": "seed_surface"}) from exc
+        door = _shapes.door(self.b_pillar_width)
+        return _shapes.BaseSurface("seed", surface, door.v_belt, door.window_uv)
+
     def geometry(self, shape: str = "door", bevel_radius: float = DEFAULT_BEVEL_RADIUS,
-                 b_pillar_scale: float = 1.0) -> FormGeometry:
+                 b_pillar_scale: float = 1.0, seed_surface: Blob | bytes | None = None) -> FormGeometry:
         """The precomputed pipeline (bone, lattice, weight matrices) for these inputs; cached."""
-        key = (shape, float(bevel_radius) if shape == "archetype" else 0.0, float(b_pillar_scale))
+        seed = b""
+        if shape == "seed":
+            seed = seed_surface.data if isinstance(seed_surface, Blob) else bytes(seed_surface or b"")
+        key = (shape, float(bevel_radius) if shape == "archetype" else 0.0, float(b_pillar_scale),
+               hashlib.sha256(seed).hexdigest() if shape == "seed" else "")
         geo = self._cache.get(key)
         if geo is None:
-            geo = FormGeometry(self.base(shape, bevel_radius), float(b_pillar_scale), self.lattice_shape,
+            geo = FormGeometry(self.base(shape, bevel_radius, seed), float(b_pillar_scale), self.lattice_shape,
                                self.margin, self.resolution)
             if len(self._cache) >= _CACHE_SIZE:
                 self._cache.pop(next(iter(self._cache)))
@@ -134,13 +166,13 @@ class DoorForm(Model):
         return geo
 
     def sample_batch(self, genes: np.ndarray, *, shape: str = "door", bevel_radius: float = DEFAULT_BEVEL_RADIUS,
-                     b_pillar_scale: float = 1.0) -> np.ndarray:
+                     b_pillar_scale: float = 1.0, seed_surface: Blob | bytes | None = None) -> np.ndarray:
         """Sampled surfaces (B, R, R, 3) of a batch of lattice gene vectors (B, 3 * nodes), by one GEMM.
 
         No fold check here (the evolution service checks a chosen variant by evaluating
         it); the faces of every sampled surface are ``geometry(...).faces``.
         """
-        return self.geometry(shape, bevel_radius, b_pillar_scale).sample_batch(genes)
+        return self.geometry(shape, bevel_radius, b_pillar_scale, seed_surface).sample_batch(genes)
 
     # -- evaluation ----------------------------------------------------------------
     def evaluate(self, inputs: Mapping[str, Any]) -> dict[str, Any]:
@@ -159,7 +191,7 @@ class DoorForm(Model):
         if lattice.size != self.lattice_shape[0] * self.lattice_shape[1] * self.lattice_shape[2] * 3:
             raise AnalysisError(self._who, f"{self._who}.lattice: shape {'x'.join(map(str, lattice.shape))} does "
                                            f"not match {'x'.join(map(str, self.lattice_shape))}x3")
-        geo = self.geometry(shape, bevel, scale)
+        geo = self.geometry(shape, bevel, scale, inputs.get("seed_surface"))
         problems = geo.problems(lattice)
         if problems:
             raise AnalysisError(self._who, f"{self._who}.lattice: " + "; ".join(problems),

@@ -78,9 +78,11 @@ class FitResult:
 def load_points(path: str | os.PathLike[str]) -> np.ndarray:
     """The points (n, 3), m, of a PLY, STL or OBJ file (by trimesh) or of an XYZ text file.
 
-    An XYZ file holds one point a line, its first three numbers separated by spaces,
-    tabs or commas; lines starting with ``#`` are comments.  Raises :class:`ScanError`
-    naming ``path`` when the file is missing, unreadable, empty or holds non-finite values.
+    An XYZ or CSV file (``.xyz .txt .csv .pts .asc``) holds one point a line, its first three
+    numbers separated by spaces, tabs or commas; lines starting with ``#`` are comments,
+    and one header line of names may precede the first point.  Raises :class:`ScanError`
+    naming ``path`` (and ``path:line`` for a bad line of a text file) when the file is
+    missing, unreadable, empty or holds non-finite values.
     """
     p = os.fspath(path)
     if not os.path.isfile(p):
@@ -88,13 +90,7 @@ def load_points(path: str | os.PathLike[str]) -> np.ndarray:
     suffix = os.path.splitext(p)[1].lower()
     try:
         if suffix in _XYZ_SUFFIXES:
-            with open(p, encoding="utf-8") as fh:
-                rows = [line.replace(",", " ").split() for line in fh
-                        if line.strip() and not line.lstrip().startswith("#")]
-            bad = [i for i, r in enumerate(rows) if len(r) < 3]
-            if bad:
-                raise ValueError(f"data line {bad[0] + 1} has fewer than three numbers")
-            points = np.array([[float(x) for x in r[:3]] for r in rows], dtype=float).reshape(-1, 3)
+            points = _read_text_points(p)
         else:
             import trimesh
 
@@ -115,6 +111,44 @@ def load_points(path: str | os.PathLike[str]) -> np.ndarray:
         raise ScanError(f"{p}: {int((~finite).sum())} points are not finite, the first is point "
                         f"{int(np.argmin(finite))}")
     return points
+
+
+def _read_text_points(p: str) -> np.ndarray:
+    """The points of an XYZ/CSV text file; ScanError naming ``path:line`` for the first bad line.
+
+    One point a line, its first three fields numbers, separated by spaces, tabs or commas;
+    blank lines and lines starting with ``#`` are skipped, and so is one header line of
+    names (``x,y,z``) before the first point.
+    """
+    rows: list[list[float]] = []
+    with open(p, encoding="utf-8") as fh:
+        for lineno, line in enumerate(fh, start=1):
+            text = line.strip()
+            if not text or text.startswith("#"):
+                continue
+            fields = text.replace(",", " ").split()
+            try:
+                values = [float(x) for x in fields[:3]]
+            except ValueError:
+                if not rows and all(not _is_number(x) for x in fields):
+                    continue  # a header of names before the first point
+                raise ScanError(f"{p}:{lineno}: {text[:60]!r} is not a point: its first three fields must be "
+                                f"numbers (x y z)") from None
+            if len(values) < 3:
+                raise ScanError(f"{p}:{lineno}: {text[:60]!r} has {len(values)} field(s); a point has three "
+                                f"numbers (x y z)")
+            if not all(np.isfinite(values)):
+                raise ScanError(f"{p}:{lineno}: {text[:60]!r} is not a finite point")
+            rows.append(values)
+    return np.array(rows, dtype=float).reshape(-1, 3)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _project(surface, q: np.ndarray, uv: np.ndarray, steps: int = 4) -> np.ndarray:
@@ -182,10 +216,10 @@ def fit_lattice(points: np.ndarray, *, lattice_shape: tuple[int, int, int] = (5,
         # may slide along the surface); points whose foot lies on the surface's edge:
         # point-to-point rows (the edge itself must move to them).
         inner = ~edge
-        rows_in = (w[inner, :, None] * normal[inner, None, :]).reshape(int(inner.sum()), -1)
+        rows_in = (w[inner, :, None] * normal[inner, None, :]).reshape(int(inner.sum()), 3 * n_nodes)
         rhs_in = np.einsum("ij,ij->i", normal[inner], r0[inner])
         we = w[edge]
-        rows_edge = np.einsum("ki,cd->kcid", we, np.eye(3)).reshape(3 * len(we), -1)
+        rows_edge = np.einsum("ki,cd->kcid", we, np.eye(3)).reshape(3 * len(we), 3 * n_nodes)
         rhs_edge = r0[edge].ravel()
         a = np.vstack([rows_in, rows_edge])
         b = np.concatenate([rhs_in, rhs_edge])

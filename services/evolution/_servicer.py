@@ -50,6 +50,8 @@ MODES = {epb.MATING_MODE_UNSPECIFIED: "random", epb.MATING_MODE_RANDOM_SELECTION
          epb.MATING_MODE_WEIGHTED_AVERAGE: "average"}
 POLICIES = {"mark": epb.VIOLATION_POLICY_MARK, "resample": epb.VIOLATION_POLICY_RESAMPLE}
 PNG = "image/png"
+#: ExportVariant's formats (issue 12, item 6).
+EXPORT_FORMATS = {epb.EXPORT_FORMAT_STEP: "step", epb.EXPORT_FORMAT_STL: "stl", epb.EXPORT_FORMAT_GLB: "glb"}
 
 
 # -- conversions ----------------------------------------------------------------------------------------------------
@@ -220,7 +222,8 @@ class EvolutionServicer(evolution_pb2_grpc.EvolutionServiceServicer):
         spec_to_pb(spec)  # the spec fits the wire before anything is stored
         s = self.workbench.start(spec, seed=_opt(request, "seed"), rate=request.rate if request.HasField("rate")
                                  else 1.0, count=count, check=request.check_verdicts,
-                                 author=_author(request, context), momentum=_opt(request, "momentum"))
+                                 author=_author(request, context), momentum=_opt(request, "momentum"),
+                                 seed_surface=seed_surface(request))
         return epb.StartSessionResponse(session=session_to_pb(s), generation=generation_to_pb(s.current))
 
     @rpc
@@ -335,6 +338,30 @@ class EvolutionServicer(evolution_pb2_grpc.EvolutionServiceServicer):
     @rpc
     def RenderLineage(self, request, context):  # noqa: N802, ANN001
         return epb.RenderLineageResponse(image=png_blob(self.workbench.lineage_png(request.session_id)))
+
+    @rpc
+    def ExportVariant(self, request, context):  # noqa: N802, ANN001
+        fmt = EXPORT_FORMATS.get(request.format)
+        if fmt is None:
+            named = epb.ExportFormat.Name(request.format) if request.format in epb.ExportFormat.values() \
+                else str(request.format)
+            raise ValidationError([f"format: {named} is not an export format; give EXPORT_FORMAT_STEP, "
+                                   f"EXPORT_FORMAT_STL or EXPORT_FORMAT_GLB"])
+        v, blob = self.workbench.export(request.session_id, request.variant, format=fmt, printable=request.printable,
+                                        scale=_opt(request, "scale"), thickness_mm=_opt(request, "wall_thickness_mm"),
+                                        resolution=_opt(request, "resolution"))
+        return epb.ExportVariantResponse(file=blob_to_pb(blob), variant_id=v.id)
+
+
+def seed_surface(request: epb.StartSessionRequest) -> Blob | None:
+    """The StartSessionRequest's seed surface (issue 12, item 7): None when unset; the bytes must travel."""
+    if not request.HasField("seed_surface"):
+        return None
+    b = request.seed_surface
+    if not b.data:
+        raise ValidationError([f"seed_surface: no bytes (sha256 {b.sha256[:16] or 'none'}); send the STEP file "
+                               f"itself, not its hash"])
+    return Blob(b.media_type or "model/step", bytes(b.data))
 
 
 def _author(request, context) -> str:  # noqa: ANN001

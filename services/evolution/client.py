@@ -70,9 +70,13 @@ class EvolutionClient:
 
     def start(self, spec_yaml: str, *, spec_name: str = "", seed: int | None = None, rate: float | None = None,
               count: int | None = None, check: bool = False, author: str = "",
-              momentum: float | None = None) -> epb.StartSessionResponse:
+              momentum: float | None = None, seed_step: bytes | None = None) -> epb.StartSessionResponse:
+        """A new session; ``seed_step`` (a STEP file's bytes) seeds it with a designer's surface."""
         request = epb.StartSessionRequest(spec_yaml=spec_yaml, spec_name=spec_name, variant_count=count,
                                           check_verdicts=check, author=author)
+        if seed_step is not None:
+            request.seed_surface.media_type = "model/step"
+            request.seed_surface.data = seed_step
         if seed is not None:
             request.seed = seed
         if rate is not None:
@@ -188,3 +192,20 @@ class EvolutionClient:
 
     def lineage_png(self, session_id: str) -> bytes:
         return bytes(self._call("RenderLineage", epb.RenderLineageRequest(session_id=session_id)).image.data)
+
+    # -- exporting (issue 12, item 6) ----------------------------------------------------
+    def export(self, session_id: str, variant: str, *, format: str, printable: bool = False,  # noqa: A002
+               scale: float | None = None, wall_thickness_mm: float | None = None,
+               resolution: int | None = None) -> epb.ExportVariantResponse:
+        """A variant's form as a file (``format`` "step", "stl" or "glb"), nothing committed; the response's
+        ``file`` is the blob."""
+        formats = {"step": epb.EXPORT_FORMAT_STEP, "stl": epb.EXPORT_FORMAT_STL, "glb": epb.EXPORT_FORMAT_GLB}
+        request = epb.ExportVariantRequest(session_id=session_id, variant=str(variant), printable=printable,
+                                           format=formats.get(format, epb.EXPORT_FORMAT_UNSPECIFIED))
+        if scale is not None:
+            request.scale = scale
+        if wall_thickness_mm is not None:
+            request.wall_thickness_mm = wall_thickness_mm
+        if resolution is not None:
+            request.resolution = resolution
+        return self._call("ExportVariant", request)

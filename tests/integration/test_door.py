@@ -58,7 +58,7 @@ def test_exported_solids_load_back_watertight_with_their_volume(door):
     pane_volume_mm3 = values["glass.pane_area"] * 1e6 * values["glass.pane_thickness"]
     assert glass.volume > pane_volume_mm3  # the pane plus its channels and rails, in mm³
     surface = trimesh.load(io.BytesIO(values["form.mesh_stl"].data), file_type="stl")
-    assert surface.area == pytest.approx(values["form.surface_area"], rel=0.01)
+    assert surface.area == pytest.approx(values["form.surface_area"] * 1e6, rel=0.01)  # in mm², as the glass
 
 
 def test_the_step_files_open_in_an_independent_reader(door, tmp_path):

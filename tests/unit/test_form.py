@@ -38,7 +38,8 @@ def _random_lattice(seed: int, amplitude: float = 0.03) -> np.ndarray:
 def test_public_names() -> None:
     assert sorted(form.__all__) == sorted([
         "BSplineSurface", "BaseSurface", "DoorForm", "FitResult", "FormGeometry", "Lattice", "ScanError",
-        "archetype", "door", "fit_lattice", "load_points", "render_before_after", "render_door", "render_grid"])
+        "StepSurfaceError", "archetype", "door", "export_form", "fit_lattice", "load_points", "parse_scale",
+        "read_step_file", "read_step_surface", "render_before_after", "render_door", "render_grid", "thick_solid"])
 
 
 def test_import_loads_neither_ocp_nor_cadquery_nor_matplotlib() -> None:
@@ -139,14 +140,15 @@ def test_interface_keeps_the_contract(model: DoorForm) -> None:
     spec = model.interface
     for name, (kind, unit) in CONTRACT.items():
         assert spec[name].type is kind and spec[name].unit == unit, name
-        assert set(spec.depends_on(name)) == {"lattice", "b_pillar_scale", "shape", "bevel_radius"}
+        assert set(spec.depends_on(name)) == {"lattice", "b_pillar_scale", "shape", "bevel_radius", "seed_surface"}
     assert spec["window_outline"].shape == (-1, 3)
     assert spec["bbox"].shape == (2, 3)
     assert spec["mesh_glb"].media_type == "model/gltf-binary"
     assert spec["mesh_stl"].media_type == "model/stl"
     assert spec["surface_step"].media_type == "model/step"
     assert spec["lattice"].shape == (5, 2, 2, 3) and spec["lattice"].unit == "m"
-    assert spec["shape"].choices == ("door", "archetype")
+    assert spec["shape"].choices == ("door", "archetype", "seed")
+    assert spec["seed_surface"].type is ValueType.BLOB and spec["seed_surface"].media_type == "model/step"
 
 
 def test_outputs_have_the_declared_types_and_shapes(model: DoorForm, outputs: dict) -> None:
@@ -208,7 +210,8 @@ def test_stl_reloads_with_the_grid_counts_and_the_area(outputs: dict) -> None:
 
     mesh = trimesh.load(io.BytesIO(outputs["mesh_stl"].data), file_type="stl", process=False)
     assert len(mesh.faces) == 2 * 63 * 63
-    assert mesh.area == pytest.approx(outputs["surface_area"], rel=5e-3)
+    assert mesh.area == pytest.approx(outputs["surface_area"] * 1e6, rel=5e-3)  # millimetres: m² x 1e6 = mm²
+    assert mesh.bounds == pytest.approx(outputs["bbox"] * 1e3, abs=1e-3)
     assert float(np.mean(mesh.face_normals[:, 1])) > 0.8  # faces face outward (+y)
 
 

@@ -96,12 +96,13 @@ def test_load_points_names_the_path_when_it_cannot(tmp_path) -> None:
     with pytest.raises(ScanError, match=f"^{missing}: no such file$"):
         load_points(missing)
     bad = tmp_path / "bad.xyz"
-    bad.write_text("1 2 3\n4 five 6\n")
-    with pytest.raises(ScanError, match=f"^{bad}: cannot read points: "):
+    bad.write_text("1 2 3\n# a comment\n4 five 6\n")
+    with pytest.raises(ScanError, match=f"^{bad}:3: '4 five 6' is not a point: its first three fields must be "
+                                        f"numbers \\(x y z\\)$"):
         load_points(bad)
     short = tmp_path / "short.xyz"
-    short.write_text("1 2 3\n4 5\n")
-    with pytest.raises(ScanError, match=f"^{short}: cannot read points: data line 2 has fewer than three numbers$"):
+    short.write_text("1 2 3\n\n4 5\n")
+    with pytest.raises(ScanError, match=f"^{short}:3: '4 5' has 2 field\\(s\\); a point has three numbers"):
         load_points(short)
     empty = tmp_path / "empty.xyz"
     empty.write_text("# nothing\n")
