@@ -44,7 +44,7 @@ def test_a_csv_in_millimetres_fits_to_a_step_surface_within_the_scan_and_prints_
     out = tmp_path / "fitted.step"
     assert main(["scan", "fit", str(csv), "--unit", "mm", "-o", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "rms (mm)" in printed and "max (mm)" in printed and f"wrote the fitted surface" in printed
+    assert "rms (mm)" in printed and "max (mm)" in printed and "wrote the fitted surface" in printed
     fitted = read_step_file(out)  # OpenCASCADE reads it back
     d = _distances(fitted, points[::3])
     assert d.max() < 1e-3  # every third scan point within 1 mm of the fitted surface read back
