@@ -87,9 +87,32 @@ def _unit_normals(points: np.ndarray, su: np.ndarray, sv: np.ndarray, faces: np.
             np.add.at(vertex_n, faces[:, k], face_n)
         n[bad] = vertex_n[bad]
         length = np.linalg.norm(n, axis=1)
-        if (length <= 0.0).any():
-            raise ValidationError(["printable: the surface has a sample with no normal (a degenerate patch)"])
+        n = _fill_from_neighbours(n, length > 0.0, rows=points.shape[0])
+        length = np.linalg.norm(n, axis=1)
+        flat = length <= 0.0
+        if flat.any():
+            x, y, z = p[int(np.argmax(flat))]
+            raise ValidationError([f"printable: {int(flat.sum())} of {len(p)} samples of the surface have no normal "
+                                   f"(a region collapsed to a line or a point, first at ({x:.4g}, {y:.4g}, {z:.4g}) "
+                                   f"in the print's mm), so its wall has no direction there"])
     return n / length[:, None]
+
+
+def _fill_from_neighbours(normals: np.ndarray, known: np.ndarray, *, rows: int, rounds: int = 4) -> np.ndarray:
+    """Normals where none is known (a collapsed corner), as the sum of the unit normals of their grid neighbours."""
+    n = normals.reshape(rows, -1, 3).copy()
+    ok = known.reshape(rows, -1).copy()
+    for _ in range(rounds):
+        if ok.all():
+            break
+        unit = np.where(ok[..., None], n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-300), 0.0)
+        pad = np.pad(unit, ((1, 1), (1, 1), (0, 0)))
+        near = sum(pad[1 + da:pad.shape[0] - 1 + da, 1 + db:pad.shape[1] - 1 + db]
+                   for da in (-1, 0, 1) for db in (-1, 0, 1))
+        fill = ~ok & (np.linalg.norm(near, axis=-1) > 0.0)
+        n[fill] = near[fill]
+        ok |= fill
+    return n.reshape(-1, 3)
 
 
 def boundary_loop_faces(rows: int, cols: int, offset: int) -> np.ndarray:
@@ -101,8 +124,8 @@ def boundary_loop_faces(rows: int, cols: int, offset: int) -> np.ndarray:
     """
     faces = grid_faces(rows, cols)
     edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    key = np.sort(edges, axis=1)
-    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    key = edges.min(axis=1) * (rows * cols) + edges.max(axis=1)  # one integer per undirected edge
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     boundary = edges[counts[inverse.ravel()] == 1]
     a, b = boundary[:, 0], boundary[:, 1]
     return np.concatenate([np.stack([b, a, a + offset], 1), np.stack([b, a + offset, b + offset], 1)])
@@ -125,9 +148,9 @@ def thick_solid(surface: BSplineSurface, *, thickness_mm: float = DEFAULT_WALL_M
     r = int(resolution)
     t = np.linspace(0.0, 1.0, r)
     factor = MM_PER_M * scale
-    outer = surface.grid(t, t) * factor
+    outer = _grid(surface, t) * factor
     faces = grid_faces(r, r)
-    normals = _unit_normals(outer, surface.grid(t, t, du=1), surface.grid(t, t, dv=1), faces)
+    normals = _unit_normals(outer, _grid(surface, t, du=1), _grid(surface, t, dv=1), faces)
     outer = outer.reshape(-1, 3)
     inner = outer - thickness_mm * normals
     # The offset must not fold: every inner triangle keeps the orientation of its outer one.
@@ -145,6 +168,13 @@ def thick_solid(surface: BSplineSurface, *, thickness_mm: float = DEFAULT_WALL_M
     vertices = np.vstack([outer, inner])
     solid = np.concatenate([faces, faces[:, ::-1] + n, boundary_loop_faces(r, r, n)])
     return vertices, solid.astype(np.int64)
+
+
+def _grid(surface: BSplineSurface, t: np.ndarray, du: int = 0, dv: int = 0) -> np.ndarray:
+    """``surface.grid(t, t, du, dv)`` as two matrix products (Nu P Nv^T per coordinate), not a 3-operand einsum."""
+    bu, bv = surface.basis_u(t, du), surface.basis_v(t, dv)
+    return np.einsum("ai,ijc->ajc", bu, np.einsum("ijc,bj->ibc", surface.control, bv, optimize=True),
+                     optimize=True)
 
 
 def variant_surface(form: Any, inputs: Mapping[str, Any]) -> BSplineSurface:

@@ -283,3 +283,10 @@ def test_shape_seed_without_a_surface_or_with_a_bad_one_says_so(model: DoorForm)
         model.evaluate_outputs({"shape": "seed"}, ["bbox"])
     with pytest.raises(AnalysisError, match=r"form.seed_surface: is not a STEP file"):
         model.evaluate_outputs({"shape": "seed", "seed_surface": Blob("model/step", b"hello")}, ["bbox"])
+
+
+def test_the_archetype_box_edges_are_sharp_so_its_inward_wall_is_refused_there(model: DoorForm) -> None:
+    # The bevelled box's side walls meet at right angles (its corner patches collapse onto the box's edges):
+    # an inward offset of a convex sharp edge folds, whatever the wall, and is refused rather than written.
+    with pytest.raises(ValidationError, match=r"^thickness: a 2 mm wall at scale 0.1 folds the inner skin at \d+ "):
+        export_form(model, {"shape": "archetype", "bevel_radius": 0.05}, format="stl", scale=0.1)
