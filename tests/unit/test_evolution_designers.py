@@ -438,6 +438,17 @@ def test_a_second_non_door_model_evolves_and_expresses_its_artifacts(tmp_path):
     assert gen.origin.parents[0] == "0.0"
     with pytest.raises(ValidationError, match="draws sampled surfaces of a form model"):
         bench.contact_sheet(s.id)
+    # ExportVariant of a model other than the form: its own artifact of that format, nothing else
+    v, blob = bench.export(s.id, "1.4", format="glb")
+    vertices = model_from_gltf(np.asarray(next(iter(trimesh.load(io.BytesIO(blob.data), file_type="glb",
+                                                                 process=False).geometry.values())).vertices))
+    ring = np.linalg.norm(vertices[:, :2], axis=1).reshape(4, SEGMENTS)
+    assert v.id == "1.4" and np.allclose(ring, np.asarray(s.values(v.genes)["vase.radii"])[:, None], atol=1e-6)
+    with pytest.raises(ValidationError, match=r"format: the phenotype model vase makes no model/stl \(it makes "
+                                              r"model/gltf-binary\)"):
+        bench.export(s.id, "1.4", format="stl")
+    with pytest.raises(ValidationError, match="printable: a printable solid is made of the form model's surface"):
+        bench.export(s.id, "1.4", format="glb", printable=True)
 
 
 def test_a_model_without_blob_outputs_publishes_no_phenotype(tmp_path):

@@ -157,6 +157,17 @@ def test_a_seeded_session_starts_at_the_seed_and_sends_it_with_every_change_set(
     samples = service.workbench.samples(sid, 0)
     assert np.abs(samples[0] - designer.grid(t, t)).max() < 1e-4  # within 0.1 mm at generation 0
     assert np.abs(samples[1] - designer.grid(t, t)).max() > 1e-4  # a mutant moves
+    # the members, each with its own bone scale, sampled in one batch (DoorForm.sample_variants) are the surfaces
+    # the form model evaluates for them one at a time
+    session = service.workbench.session(sid)
+    form = service.workbench.phenotype(session).form
+    members = session.current.members
+    assert len({float(v.genes[0]) for v in members}) == len(members)
+    for k, v in enumerate(members):
+        inputs = service.workbench.phenotype(session).inputs(session, v.genes)
+        control = form.evaluate_outputs(inputs, ["control_net"])["control_net"]
+        exact = form.base("seed", seed_surface=inputs["seed_surface"]).surface.with_control(control).grid(t, t)
+        assert np.abs(samples[k] - exact).max() < 1e-9, v.id
     # every dry run (here: the check of generation 0) carried the seed
     assert len(service.network.sent) == 9
     for changes in service.network.sent:
@@ -184,4 +195,10 @@ def test_a_bad_seed_is_refused_naming_seed_surface_and_starts_nothing(service) -
     assert refused(service, "StartSession", epb.StartSessionRequest(
         spec_yaml=no_phenotype, seed_surface=parameter_pb2.Blob(media_type="model/step", data=b"x"))) == (
         "seed_surface: the gene spec names no phenotype model to seed")
+    # a spec that sets (or evolves) what the seed pins would be overridden in every change set: refused
+    sets_shape = SPEC + "set:\n  form.shape: archetype\n"
+    assert refused(service, "StartSession", epb.StartSessionRequest(
+        spec_yaml=sets_shape, seed_surface=parameter_pb2.Blob(media_type="model/step", data=step_bytes(_designer())))
+    ) == ("seed_surface: the gene spec evolves or sets form.shape, which a seeded session pins (shape 'seed' and "
+          "this surface); take it out of the spec to seed")
     assert service.workbench.sessions() == []

@@ -23,6 +23,7 @@ from loom.models.form import (
     thick_solid,
 )
 from loom.models.form._export import step_bytes
+from loom.models.form._gltf import model_from_gltf
 
 trimesh = pytest.importorskip("trimesh")
 
@@ -126,8 +127,19 @@ def test_the_printable_glb_is_the_same_solid_in_metres(model: DoorForm) -> None:
     assert glb.media_type == "model/gltf-binary"
     scene = trimesh.load(io.BytesIO(glb.data), file_type="glb")
     mesh = next(iter(scene.geometry.values()))
-    assert mesh.bounds * 1e3 == pytest.approx(stl.bounds, abs=1e-3)
+    points = model_from_gltf(mesh.vertices)  # GLB is Y-up (docs/meshes.md); STL is in the model's frame, Z up
+    assert np.array([points.min(axis=0), points.max(axis=0)]) * 1e3 == pytest.approx(stl.bounds, abs=1e-3)
     assert mesh.volume * 1e9 == pytest.approx(stl.volume, rel=1e-4)
+
+
+def test_the_printable_glb_passes_the_khronos_validator_with_no_error_and_no_warning(model: DoorForm) -> None:
+    """The printable solid goes through the one GLB writer (models/form/_gltf.py) as every other Loom GLB."""
+    from gltf_check import assert_valid, remaining
+
+    glb = export_form(model, _variant(5), format="glb", printable=True, scale=0.1)
+    reports = assert_valid({"printable": glb.data})
+    assert remaining(reports) == set(), remaining(reports)
+    assert reports["printable"]["info"]["totalTriangleCount"] == 2 * 2 * 95 * 95 + 2 * 4 * 95
 
 
 def test_the_skin_stl_without_scale_is_the_open_surface_in_millimetres(model: DoorForm) -> None:
