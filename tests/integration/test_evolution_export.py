@@ -14,10 +14,12 @@ import json
 import numpy as np
 import pytest
 import trimesh
+import yaml
 
 from loom.codec import from_proto
 from loom.models.form import DoorForm
 from loom.models.form._export import step_bytes
+from loom.models.form._gltf import model_from_gltf
 from loom.services.evolution import EvolutionClient
 
 from .conftest import EXAMPLES
@@ -26,6 +28,12 @@ pytestmark = pytest.mark.integration
 
 GENES = EXAMPLES / "door" / "genes.yaml"
 PROJECT = EXAMPLES / "door" / "project.yaml"
+
+
+def _project_form() -> DoorForm:
+    """A DoorForm with the door project's options (its lattice shape), as the project's form model is."""
+    options = yaml.safe_load(PROJECT.read_text())["models"]["form"].get("options", {})
+    return DoorForm(**options)
 
 
 def _variant_inputs(client: EvolutionClient, sid: str, ref: str) -> dict:
@@ -69,7 +77,7 @@ def test_loom_evolve_export_writes_any_variant_as_step_stl_and_glb_without_commi
                                       check=True).stdout)
         run.loom("evolve", "mutate", "--json", check=True)
         sid = started["session"]
-        form = DoorForm()
+        form = _project_form()
         out = run.run_dir.parent
         with EvolutionClient(served["address"]) as client:
             printed = _variant_inputs(client, sid, "0.4")
@@ -96,12 +104,12 @@ def test_loom_evolve_export_writes_any_variant_as_step_stl_and_glb_without_commi
         uv = np.random.default_rng(0).uniform(0.0, 1.0, (40, 2))
         assert np.abs(_ocp_points(out / "v13.step", uv) - expected.points(uv)).max() < 1e-9
 
-        # GLB: the skin's grid in metres.
+        # GLB: the skin's grid in metres, in glTF's axes (Y up: docs/meshes.md).
         run.loom("evolve", "export", "1.3", "--format", "glb", "-o", str(out / "v13.glb"), check=True)
-        glb = trimesh.load(out / "v13.glb", force="mesh")
+        glb = model_from_gltf(np.asarray(trimesh.load(out / "v13.glb", force="mesh").vertices))
         t = np.linspace(0.0, 1.0, form.resolution)
-        assert glb.bounds == pytest.approx(np.array([expected.grid(t, t).reshape(-1, 3).min(0),
-                                                     expected.grid(t, t).reshape(-1, 3).max(0)]), abs=1e-6)
+        assert np.array([glb.min(0), glb.max(0)]) == pytest.approx(
+            np.array([expected.grid(t, t).reshape(-1, 3).min(0), expected.grid(t, t).reshape(-1, 3).max(0)]), abs=1e-6)
         assert run.client.head() == head  # nothing committed
 
         # Errors name what was wrong, and write nothing.
@@ -144,7 +152,8 @@ def test_a_session_seeded_with_a_step_surface_starts_from_it_and_its_dry_runs_us
             glb = client.express(seeded["session"], 0, media_types=["model/gltf-binary"]).phenotypes[0].artifacts[0]
         mesh = trimesh.load(io.BytesIO(glb.data), file_type="glb", force="mesh")
         t = np.linspace(0.0, 1.0, form.resolution)
-        assert np.abs(np.asarray(mesh.vertices) - designer.grid(t, t).reshape(-1, 3)).max() < 1e-4  # float32 GLB
+        vertices = model_from_gltf(np.asarray(mesh.vertices))  # glTF is Y-up: back in the model's frame
+        assert np.abs(vertices - designer.grid(t, t).reshape(-1, 3)).max() < 1e-4  # float32 GLB
         # The dry runs went through the project's form with the seed: the verdicts differ from the plain session's.
         assert origin["verdict"]["values"] != plain["members"][0]["verdict"]["values"]
         # A file that is not a STEP surface is refused, naming the field, and starts nothing.
