@@ -14,6 +14,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import grpc
+import numpy as np
 from google.protobuf.timestamp_pb2 import Timestamp
 
 from loom import Blob
@@ -87,8 +88,9 @@ def spec_from_pb(msg: epb.GeneSpec, *, who: str = "gene spec") -> GeneSpec:
 
 
 def _plain(value: Any) -> Any:
-    """A set value as the spec keeps it: a number, a truth value or text."""
-    if hasattr(value, "item"):
+    """A set value as the spec keeps it: a number, a truth value or text (a numpy scalar as Python's); anything
+    else, an array among them, is left for the spec to refuse by name."""
+    if isinstance(value, np.generic):
         return value.item()
     return value
 

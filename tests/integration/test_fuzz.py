@@ -361,6 +361,10 @@ def targets(solver: grpc.Channel, model: grpc.Channel, evo: grpc.Channel) -> lis
                valid=lambda r, p: epb.RenderContactSheetRequest(session_id=session(p, r))),
         Target("evolution", "RenderLineage", e.RenderLineage, epb.RenderLineageRequest, weight=0.1,
                valid=lambda r, p: epb.RenderLineageRequest(session_id=session(p, r))),
+        Target("evolution", "LockGenes", e.LockGenes, epb.LockGenesRequest, changes=True, weight=0.3,
+               valid=lambda r, p: epb.LockGenesRequest(session_id=session(p, r), lock=r.sample(
+                   ["g", "sink.gain", "probe.length", "nothing"], r.randint(0, 2)), unlock=r.sample(["g", "sink.gain"],
+                                                                                                     r.randint(0, 1)))),
         Target("evolution", "ExportVariant", e.ExportVariant, epb.ExportVariantRequest, weight=0.2,
                valid=lambda r, p: epb.ExportVariantRequest(session_id=session(p, r), variant=str(r.randint(0, 8)),
                                                            format=r.choice([0, 1, 2, 3, 9]), scale=r.uniform(0, 1),

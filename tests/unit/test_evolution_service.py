@@ -239,6 +239,22 @@ def test_a_gene_spec_message_leaves_sign_and_max_resamples_to_their_defaults_whe
     assert "sign 0.0 is neither 1 nor -1" in refused(service, "StartSession", spec=spec)
 
 
+
+def test_a_gene_spec_message_setting_an_array_is_refused_by_name(service):
+    """set: takes numbers, truth values and text; an array value (found by the fuzzer) is refused, not a crash."""
+    from loom.codec import to_proto
+    from loom.v1 import parameter_pb2
+
+    genes = [epb.Gene(path="form.b_pillar_scale", scale=0.1, minimum=0.8, maximum=1.4)]
+    spec = epb.GeneSpec(name="m", phenotype="form", genes=genes, set_values=[
+        parameter_pb2.ParameterValue(path="form.bevel_radius", value=to_proto(np.array([0.01, 0.02])))])
+    assert refused(service, "StartSession", spec=spec) == (
+        "gene spec: set: form.bevel_radius: a value is a number, a truth value or a short text")
+    spec.set_values[0].value.CopyFrom(to_proto(0.01))
+    assert call(service, "StartSession", spec=spec, variant_count=1).session.spec.set_values[0].path == \
+        "form.bevel_radius"
+
+
 # -- typed artifacts ---------------------------------------------------------------------------------------------
 def test_the_full_view_carries_each_phenotype_as_a_glb_artifact_that_loads_as_a_mesh(service):
     import trimesh
