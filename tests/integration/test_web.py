@@ -149,7 +149,12 @@ def test_a_propagation_from_the_page_streams_its_events_and_the_revision_then_re
     pump_head = next(c for c in result["changes"] if c["path"] == "pump.head")
     assert pump_head["new"] == pytest.approx(expected_head, rel=1e-6) and pump_head["unit"] == "m"
     seen: list[tuple[str, dict]] = []
-    while not any(k == "revision" and d["revision"] == result["revision"] for k, d in seen):
+
+    def arrived() -> bool:  # the revision (from the solver's watch) and the propagation's end: two streams, any order
+        return any(k == "revision" and d["revision"] == result["revision"] for k, d in seen) and any(
+            k == "propagation" and d["id"] == result["propagation"] and d["kind"] in ("committed", "failed")
+            for k, d in seen)
+    while not arrived():
         seen.append(got.get(timeout=60))
     mine = [d for k, d in seen if k == "propagation" and d["id"] == result["propagation"]]
     kinds = [d["kind"] for d in mine]
