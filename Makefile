@@ -106,7 +106,8 @@ $(NODE_HOST)/node_modules/.package-lock.json: $(NODE_HOST)/package-lock.json
 	  else echo "make: npm is not installed, so the Node.js model host has no packages (its tests need them)"; fi
 
 # The Khronos glTF validator (npm gltf-validator) and three.js's GLTFLoader (npm three), which the tests run on
-# every GLB Loom writes, as tools/gltf-validator/package-lock.json pins them.
+# every GLB Loom writes, and <model-viewer> (npm @google/model-viewer, for tests/integration/test_model_viewer.py),
+# as tools/gltf-validator/package-lock.json pins them.
 GLTF_VALIDATOR := tools/gltf-validator
 gltf-validator: $(GLTF_VALIDATOR)/node_modules/.package-lock.json
 $(GLTF_VALIDATOR)/node_modules/.package-lock.json: $(GLTF_VALIDATOR)/package-lock.json
