@@ -615,6 +615,9 @@ def _parser() -> argparse.ArgumentParser:
     from ._web import register as register_web
 
     register_web(sub)  # loom web: the workbench in the browser
+    from ._scan import register as register_scan
+
+    register_scan(sub)  # loom scan fit POINTS
     return parser
 
 

@@ -101,6 +101,20 @@ class ModelPhenotype:
             out.append(tuple(result[n] for n in names if n in result))
         return out
 
+    def artifact(self, session: Session, variant: Variant, media_type: str) -> Any:
+        """The variant's first artifact of ``media_type`` (a Blob); the model's error (a LoomError) if it cannot
+        express the variant, ValidationError naming what it makes if it makes no such artifact."""
+        from loom._exceptions import ValidationError
+
+        names = [n for n, m in self.outputs.items() if m == media_type]
+        if not names:
+            raise ValidationError([f"format: the phenotype model {self.model} makes no {media_type} (it makes "
+                                   f"{', '.join(self.media_types)})"])
+        evaluate = getattr(self.instance, "evaluate_outputs", None)
+        inputs = self.inputs(session, variant.genes)
+        result = evaluate(inputs, names[:1]) if evaluate is not None else self.instance.evaluate(inputs)
+        return result[names[0]]
+
 
 class FormPhenotype:
     """Expresses a session's gene vectors through an in-process DoorForm named ``model`` in the project."""
@@ -136,12 +150,12 @@ class FormPhenotype:
         return out
 
     def samples(self, session: Session, variants: Sequence[Variant]) -> np.ndarray:
-        """Sampled surfaces (B, R, R, 3) of the variants: one GEMM per distinct (shape, bevel), each variant with
-        its own bone scale (``DoorForm.sample_variants``)."""
+        """Sampled surfaces (B, R, R, 3) of the variants: one GEMM per distinct (shape, bevel, seed), each variant
+        with its own bone scale (``DoorForm.sample_variants``)."""
         inputs = [self.inputs(session, v.genes) for v in variants]
         spec = self.form.interface
-        keys = [(str(i.get("shape", spec["shape"].default)), float(i.get("bevel_radius", spec["bevel_radius"].default)))
-                for i in inputs]
+        keys = [(str(i.get("shape", spec["shape"].default)), float(i.get("bevel_radius", spec["bevel_radius"].default)),
+                 _seed_key(i)) for i in inputs]
         scales = np.array([float(i.get("b_pillar_scale", spec["b_pillar_scale"].default)) for i in inputs])
         r = self.form.resolution
         out = np.empty((len(variants), r, r, 3))
@@ -149,7 +163,8 @@ class FormPhenotype:
         for key in dict.fromkeys(keys):
             rows = [k for k, kk in enumerate(keys) if kk == key]
             lattices = np.array([np.asarray(inputs[k].get("lattice", default), dtype=float).ravel() for k in rows])
-            out[rows] = self.form.sample_variants(lattices, scales[rows], shape=key[0], bevel_radius=key[1])
+            out[rows] = self.form.sample_variants(lattices, scales[rows], shape=key[0], bevel_radius=key[1],
+                                                  seed_surface=inputs[rows[0]].get("seed_surface"))
         return out
 
     def faces(self, session: Session) -> np.ndarray:
@@ -157,7 +172,8 @@ class FormPhenotype:
         spec = self.form.interface
         return self.form.geometry(str(i.get("shape", spec["shape"].default)),
                                   float(i.get("bevel_radius", spec["bevel_radius"].default)),
-                                  float(i.get("b_pillar_scale", spec["b_pillar_scale"].default))).faces
+                                  float(i.get("b_pillar_scale", spec["b_pillar_scale"].default)),
+                                  i.get("seed_surface")).faces
 
     def meshes(self, session: Session, samples: np.ndarray, names: Sequence[str] = ()) -> list[bytes]:
         """One GLB per sampled surface (the grid's triangles, shared), written directly: no trimesh on this path."""
@@ -177,6 +193,12 @@ class FormPhenotype:
             return self.form.evaluate_outputs(self.inputs(session, variant.genes), ["window_outline"])["window_outline"]
         except LoomError:
             return None
+
+
+def _seed_key(inputs: Mapping[str, Any]) -> str:
+    """The seed surface's hash ("" for none): variants of one seed share a base surface (issue 12, item 7)."""
+    seed = inputs.get("seed_surface")
+    return seed.sha256 if seed is not None and getattr(seed, "data", b"") else ""
 
 
 def glb_bytes(vertices: np.ndarray, indices: bytes, *, name: str = "") -> bytes:

@@ -193,6 +193,9 @@ class Session:
     head: int = -1
     #: Positions of the locked genes: every operator leaves them at the head origin's values.
     locked: tuple[int, ...] = ()
+    #: Values the session sets besides the genes, in every change set, after the spec's ``set:`` values (a seeded
+    #: session's phenotype shape and seed surface, issue 12 item 7); empty for a session over the project's values.
+    pinned: dict[str, Any] = field(default_factory=dict)
 
     @property
     def locked_mask(self) -> np.ndarray:
@@ -276,6 +279,7 @@ class Session:
             else:
                 out[path] = float(out[path] + np.sum(g[pos] * weights))
         out.update(self.spec.set_values)
+        out.update(self.pinned)  # a seed's shape and surface, after the spec's set: values
         return out
 
     def start_genes(self) -> np.ndarray:
@@ -538,7 +542,8 @@ class Session:
         """Everything but the generations, as plain data."""
         return {"id": self.id, "seed": self.seed, "spec": self.spec.to_dict(), "base": _jsonable(self.base),
                 "base_revision": self.base_revision, "author": self.author, "check": self.check,
-                "momentum": self.momentum, "created_at": self.created_at, "locked": self.locked_names}
+                "momentum": self.momentum, "created_at": self.created_at, "locked": self.locked_names,
+                **({"pinned": _pinned_to_json(self.pinned)} if self.pinned else {})}
 
     @classmethod
     def from_header(cls, d: Mapping[str, Any], generations: Sequence[Mapping[str, Any]], head: int) -> Session:
@@ -547,7 +552,8 @@ class Session:
                 for k, v in d["base"].items()}
         session = cls(str(d["id"]), int(d["seed"]), spec, base, int(d["base_revision"]), str(d["author"]),
                       bool(d["check"]), float(d["momentum"]), float(d["created_at"]),
-                      [Generation.from_dict(g) for g in generations], int(head))
+                      [Generation.from_dict(g) for g in generations], int(head),
+                      pinned=_pinned_from_json(d.get("pinned", {})))
         session.locked = tuple(session.spec.resolve(list(d.get("locked", [])))) if d.get("locked") else ()
         return session
 
@@ -570,6 +576,37 @@ def _jsonable(values: Mapping[str, Any]) -> dict[str, Any]:
             out[k] = {"array": v.tolist()}
         elif isinstance(v, (np.floating, np.integer, np.bool_)):
             out[k] = v.item()
+        else:
+            out[k] = v
+    return out
+
+
+def _pinned_to_json(values: Mapping[str, Any]) -> dict[str, Any]:
+    """Pinned values as JSON: blobs as their media type and base64 bytes, the rest as :func:`_jsonable`."""
+    import base64
+
+    from loom import Blob
+
+    out = {}
+    for k, v in values.items():
+        if isinstance(v, Blob):
+            out[k] = {"blob": v.media_type, "base64": base64.b64encode(v.data).decode("ascii")}
+        else:
+            out.update(_jsonable({k: v}))
+    return out
+
+
+def _pinned_from_json(data: Mapping[str, Any]) -> dict[str, Any]:
+    import base64
+
+    from loom import Blob
+
+    out: dict[str, Any] = {}
+    for k, v in data.items():
+        if isinstance(v, dict) and "blob" in v:
+            out[k] = Blob(str(v["blob"]), base64.b64decode(v["base64"]))
+        elif isinstance(v, dict) and "array" in v:
+            out[k] = np.array(v["array"], dtype=float)
         else:
             out[k] = v
     return out
