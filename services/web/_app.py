@@ -35,7 +35,7 @@ from starlette.responses import HTMLResponse, JSONResponse, Response, StreamingR
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
-from loom._exceptions import LoomError
+from loom._exceptions import LoomError, ValidationError
 from loom._status import code_of
 
 from ..evolution.client import GLB, MODES
@@ -57,6 +57,9 @@ _STATUS = {"INVALID_ARGUMENT": 400, "NOT_FOUND": 404, "ABORTED": 409, "FAILED_PR
            "DEADLINE_EXCEEDED": 504, "OUT_OF_RANGE": 400}
 _SESSION_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 _VARIANT = re.compile(r"^\d{1,6}(\.\d{1,6})?$")
+#: The export formats the page may ask for, and the file suffix of each media type the service answers with.
+EXPORT_FORMATS = ("step", "stl", "glb")
+EXPORT_SUFFIXES = {"model/step": "step", "model/stl": "stl", "model/gltf-binary": "glb"}
 
 
 def error_response(exc: LoomError, *, status: int | None = None) -> JSONResponse:
@@ -441,6 +444,48 @@ def create_app(backend: Backend, *, allowed_hosts: list[str], origins: list[str]
             raise FieldError("operation", f"{op[:40]!r}: one of mutate, steer, select, mate, undo, check, commit")
         return JSONResponse({"generation": ev.generation_json(g)})
 
+    async def evo_export(request: Request) -> Response:
+        """The variant as a file to download: STEP (the exact surface, m), STL (mm) or GLB (m), optionally a
+        printable solid at a scale; nothing committed.  The file's name is made from the variant id the service
+        answers with (digits and one dot), never from the request."""
+        from loom.models.form import parse_scale
+        from loom.models.form._printable import check_scale
+
+        sid = _session(request)
+        data = await body(request)
+        variant = _variant(data.get("variant"), "variant")
+        fmt = data.get("format")
+        if fmt not in EXPORT_FORMATS:
+            raise FieldError("format", f"one of {', '.join(EXPORT_FORMATS)}, got {json.dumps(fmt)[:20]}")
+        printable = data.get("printable", False)
+        if not isinstance(printable, bool):
+            raise FieldError("printable", f"expected true or false, got {json.dumps(printable)[:20]}")
+        raw = data.get("scale")
+        scale = None
+        if isinstance(raw, bool) or not isinstance(raw, str | int | float | None):
+            raise FieldError("scale", f"expected a scale such as \"1:10\", got {json.dumps(raw)[:20]}")
+        try:
+            if isinstance(raw, str) and raw.strip():
+                scale = parse_scale(raw[:40])
+            elif isinstance(raw, int | float):
+                scale = check_scale(float(raw))
+        except ValidationError as exc:
+            raise FieldError("scale", "; ".join(exc.problems).removeprefix("scale: ")) from None
+        if fmt == "step" and (printable or scale is not None):
+            raise FieldError("printable" if printable else "scale",
+                             "STEP is the exact surface as designed: a printable solid or a scale is for STL or GLB")
+        thickness = _opt_real(data.get("thickness_mm"), "thickness_mm", minimum=0.01, maximum=1000.0)
+        resolution = _opt_int(data.get("resolution"), "resolution", minimum=8, maximum=512)
+        client = await call(backend.evolution)
+        r = await call(client.export, sid, variant, format=fmt, printable=printable, scale=scale,
+                       wall_thickness_mm=thickness, resolution=resolution)
+        ext = EXPORT_SUFFIXES.get(r.file.media_type, "bin")
+        vid = r.variant_id if _VARIANT.match(r.variant_id) else ""  # digits and a dot: safe in a header and a name
+        return Response(bytes(r.file.data), media_type=r.file.media_type or "application/octet-stream",
+                        headers={"Content-Disposition": f'attachment; filename="variant-{vid or "unknown"}.{ext}"',
+                                 "Cache-Control": "no-store", "X-Content-Type-Options": "nosniff",
+                                 "X-Loom-Variant": vid, "X-Loom-Sha256": r.file.sha256})
+
     async def csrf_probe(request: Request) -> Response:
         return JSONResponse({"ok": True})
 
@@ -488,6 +533,7 @@ def create_app(backend: Backend, *, allowed_hosts: list[str], origins: list[str]
         Route("/api/evolution/sessions/{sid}/lineage", guarded(evo_lineage)),
         Route("/api/evolution/sessions/{sid}/generations/{g}", guarded(evo_generation)),
         Route("/api/evolution/sessions/{sid}/generations/{g}/meshes", guarded(evo_meshes)),
+        Route("/api/evolution/sessions/{sid}/export", guarded(evo_export), methods=["POST"]),
         Route("/api/evolution/sessions/{sid}/{op}", guarded(evo_operation), methods=["POST"]),
     ]
     routes = [*(Route(path, page(name)) for path, name in PAGES.items()), *api,

@@ -228,3 +228,128 @@ def test_loom_web_refuses_a_non_loopback_address_without_tls(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "loom", "web", "--https-cert", "x.crt"], capture_output=True,
                           text=True, env=cli_env(run_dir), cwd=tmp_path, timeout=60)
     assert proc.returncode == 1 and "--https-cert and --https-key go together" in proc.stderr
+
+
+# -- exporting a variant from the evolution page ---------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def form_web(tmp_path_factory):  # noqa: ANN001, ANN201
+    """The door's form model alone (the door project's options), `loom evolve serve` and `loom web --genes` with
+    examples/door/genes.yaml less its verdicts and constraints (they read the glass, cost and ergonomics models);
+    one session started from the page's API, mutated once: (web, solver client, session id)."""
+    import yaml
+
+    base = tmp_path_factory.mktemp("form-web")
+    door = yaml.safe_load((EXAMPLES / "door" / "project.yaml").read_text())
+    project = base / "project.yaml"
+    project.write_text(yaml.safe_dump({"name": "door-form", "models": {"form": door["models"]["form"]},
+                                       "solver": {k: v for k, v in door["solver"].items() if k != "state"}}))
+    genes = yaml.safe_load((EXAMPLES / "door" / "genes.yaml").read_text())
+    genes = {k: v for k, v in genes.items() if k not in ("verdicts", "constraints", "on_violation", "max_resamples")}
+    (base / "genes.yaml").write_text(yaml.safe_dump(genes))
+    run_dir = base / ".loom"
+    proc = loom(run_dir, "up", str(project), "--state-dir", str(base / "state"), "--json")
+    assert proc.returncode == 0, proc.stderr
+    info = json.loads(proc.stdout)
+    evo = loom(run_dir, "evolve", "serve", "--json")
+    assert evo.returncode == 0, evo.stderr
+    web = start_web(run_dir, "--genes", str(base / "genes.yaml"))
+    client = SolverClient(info["solver"])
+    try:
+        sid = web.post("/api/evolution/sessions", {"seed": 11, "rate": 1.5})["session"]["id"]
+        assert web.post(f"/api/evolution/sessions/{sid}/mutate", {})["generation"]["number"] == 1
+        yield web, client, sid
+    finally:
+        client.close()
+        stop_web(web)
+        loom(run_dir, "down")
+
+
+def export(web, sid: str, body: dict, **headers: str) -> tuple[int, dict[str, str], bytes]:  # noqa: ANN001
+    """(status, headers with lower-case names, body) of one export request."""
+    status, got, data = web.request("POST", f"/api/evolution/sessions/{sid}/export", body, headers={
+        "Content-Type": "application/json", "X-Loom-CSRF": web.csrf, "Origin": web.url.rstrip("/"), **headers})
+    return status, {k.lower(): v for k, v in got.items()}, data
+
+
+def test_a_variant_exports_as_step_stl_and_glb_downloads_named_by_its_id_and_nothing_is_committed(form_web):
+    import io
+
+    import numpy as np
+    import trimesh
+
+    from loom.models.form._gltf import model_from_gltf
+
+    from ..unit.gltf_check import assert_valid, mesh_of
+
+    web, solver, sid = form_web
+    head = solver.head()
+    files = {}
+    # "3" is of the head generation (1): the file is named by the id the service answers with, not the request
+    for fmt, variant, media in (("step", "1.3", "model/step"), ("stl", "1.3", "model/stl"),
+                                ("glb", "3", "model/gltf-binary")):
+        status, headers, data = export(web, sid, {"variant": variant, "format": fmt})
+        assert status == 200, data[:400]
+        assert headers["content-type"] == media
+        assert headers["content-disposition"] == f'attachment; filename="variant-1.3.{fmt}"'
+        assert headers["x-loom-variant"] == "1.3" and headers["cache-control"] == "no-store"
+        files[fmt] = data
+    assert files["step"].startswith(b"ISO-10303-21;")
+    assert_valid({"variant 1.3": files["glb"]})
+    glb = mesh_of(files["glb"])
+    assert glb["doc"]["nodes"][0]["name"] == "door"  # the form model's own export of the variant's inputs
+    skin = model_from_gltf(glb["positions"])  # metres, the model's frame (Z up), as the STL is
+    stl = trimesh.load(io.BytesIO(files["stl"]), file_type="stl")
+    assert np.allclose(stl.bounds, 1000 * np.array([skin.min(axis=0), skin.max(axis=0)]), atol=1.0)  # mm
+    # printable at 1:10: a closed solid, its skin at a tenth of the size, 2 mm thick by default
+    status, headers, data = export(web, sid, {"variant": "1.3", "format": "stl", "printable": True, "scale": "1:10"})
+    assert status == 200, data[:400]
+    assert headers["content-disposition"] == 'attachment; filename="variant-1.3.stl"'
+    solid = trimesh.load(io.BytesIO(data), file_type="stl")
+    assert solid.is_watertight and solid.is_winding_consistent and solid.volume > 0
+    outer = 1000 * 0.1 * np.array([skin.min(axis=0), skin.max(axis=0)])
+    assert np.allclose(solid.bounds, outer, atol=2.5)  # the inner skin lies within the 2 mm wall of the outer
+    tri = glb["positions"][glb["triangles"]]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum()  # m²
+    assert solid.volume == pytest.approx(2.0 * area * 1e6 * 0.1**2, rel=0.1)  # wall × area at scale, mm³
+    # a printable GLB (a number for the scale works too) passes the validator
+    status, _, data = export(web, sid, {"variant": "1.3", "format": "glb", "printable": True, "scale": 0.1})
+    assert status == 200, data[:400]
+    assert_valid({"printable 1.3": data})
+    assert solver.head() == head  # exporting commits nothing
+
+
+@pytest.mark.parametrize("body, field", [
+    ({"variant": "1.3", "format": "obj"}, "format"),
+    ({"variant": "1.3"}, "format"),
+    ({"variant": "1.3", "format": ["stl"]}, "format"),
+    ({"variant": "../../etc/passwd", "format": "stl"}, "variant"),
+    ({"format": "stl"}, "variant"),
+    ({"variant": "1.3", "format": "stl", "printable": "yes"}, "printable"),
+    ({"variant": "1.3", "format": "stl", "scale": "1:0"}, "scale"),
+    ({"variant": "1.3", "format": "stl", "scale": "ten"}, "scale"),
+    ({"variant": "1.3", "format": "stl", "scale": 50}, "scale"),
+    ({"variant": "1.3", "format": "stl", "scale": True}, "scale"),
+    ({"variant": "1.3", "format": "step", "scale": "1:10"}, "scale"),
+    ({"variant": "1.3", "format": "step", "printable": True}, "printable"),
+    ({"variant": "1.3", "format": "stl", "printable": True, "resolution": 100000}, "resolution"),
+    ({"variant": "1.3", "format": "stl", "printable": True, "thickness_mm": -1}, "thickness_mm"),
+])
+def test_a_bad_export_is_a_json_error_naming_the_field(form_web, body, field):
+    web, _, sid = form_web
+    status, headers, data = export(web, sid, body)
+    assert status == 400, data[:300]
+    assert headers["content-type"] == "application/json" and "content-disposition" not in headers
+    error = error_of(data)
+    assert error["field"] == field and error["message"], error
+
+
+def test_an_export_without_the_page_token_or_of_an_unknown_variant_is_refused(form_web):
+    web, _, sid = form_web
+    status, _, data = export(web, sid, {"variant": "1.3", "format": "stl"}, **{"X-Loom-CSRF": "guess"})
+    assert status == 403 and error_of(data)["field"] == "X-Loom-CSRF"
+    status, _, data = export(web, sid, {"variant": "1.3", "format": "stl"}, Origin="http://evil.example")
+    assert status == 403 and error_of(data)["reason"] == "CROSS_ORIGIN"
+    status, _, data = export(web, "no-such-session", {"variant": "1.3", "format": "stl"})
+    assert status == 404, data[:300]
+    status, _, data = export(web, sid, {"variant": "7.3", "format": "stl"})  # no generation 7
+    assert status in (400, 404) and error_of(data)["message"], data[:300]

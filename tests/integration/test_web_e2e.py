@@ -258,6 +258,17 @@ def test_evolution_by_clicking_rank_mate_undo_commit(browser, door_web):
     scale = solver.get(["form.b_pillar_scale"])["form.b_pillar_scale"]
     genes = [g.path for g in evolution.session(session).session.spec.genes]
     assert scale == pytest.approx(variant.genes[genes.index("form.b_pillar_scale")])
+    # export the selected variant (4, still selected) as a printable STL at 1:10: a download, a closed solid
+    page.check("#export-printable")
+    page.select_option("#export-scale", "1:10")
+    with page.expect_download(timeout=300_000) as download:
+        page.click("#export-stl")
+    assert download.value.suggested_filename == "variant-1.4.stl"
+    import trimesh
+
+    solid = trimesh.load(download.value.path(), file_type="stl")
+    assert solid.is_watertight and solid.volume > 0
+    assert solver.head() == head + 1  # nothing committed by the export
     # the lineage: a thumbnail per generation; clicking generation 0 branches from it
     page.wait_for_selector("#lineage .lnode[data-generation='2']")
     page.click("#lineage .lnode[data-generation='0']")

@@ -235,6 +235,34 @@ const ops = {
   },
 };
 
+// -- export: the selected variant as a file (STEP, STL or GLB; printable at a scale), downloaded ------------------
+async function exportVariant(format) {
+  if (!state.session || !state.generation) { message('start a session first', 'info'); return; }
+  if (state.selected.length !== 1) { message('select one variant to export', 'info'); return; }
+  const variant = `${state.generation.number}.${state.selected[0]}`;
+  const scale = document.getElementById('export-scale').value;
+  const body = { variant, format };
+  if (format !== 'step') {
+    body.printable = document.getElementById('export-printable').checked || scale !== '';
+    if (scale) body.scale = scale;
+  }
+  try {
+    const r = await api('POST', `/api/evolution/sessions/${state.session.id}/export`, body);  // the file: not JSON
+    const file = await r.blob();
+    const name = (r.headers.get('content-disposition') || '').match(/filename="([^"]+)"/)?.[1] || `variant.${format}`;
+    const url = URL.createObjectURL(file);
+    const a = el('a', { href: url, download: name });
+    document.body.append(a);
+    a.click();
+    a.remove();
+    setTimeout(() => URL.revokeObjectURL(url), 60_000);
+    message(`exported ${variant} as ${name} (${(file.size / 1024).toFixed(0)} KiB)`, 'ok');
+    document.body.dataset.exported = name;
+  } catch (e) {
+    message(e.message, 'error');
+  }
+}
+
 async function start() {
   try {
     const r = await api('POST', '/api/evolution/sessions', { rate: Number(document.getElementById('rate').value) });
@@ -296,6 +324,7 @@ function wire() {
   document.getElementById('start').addEventListener('click', start);
   for (const op of Object.keys(ops)) document.getElementById(op).addEventListener('click', () => ops[op]());
   document.getElementById('mate-mode').addEventListener('change', drawWeights);
+  for (const b of document.querySelectorAll('#export-bar [data-format]')) b.addEventListener('click', () => exportVariant(b.dataset.format));
   document.getElementById('rate').addEventListener('input', (e) => { document.getElementById('rate-value').textContent = Number(e.target.value).toFixed(1); });
   let drag = null;
   const grid = document.getElementById('grid');
