@@ -149,7 +149,10 @@ def test_a_propagation_from_the_page_streams_its_events_and_the_revision_then_re
     pump_head = next(c for c in result["changes"] if c["path"] == "pump.head")
     assert pump_head["new"] == pytest.approx(expected_head, rel=1e-6) and pump_head["unit"] == "m"
     seen: list[tuple[str, dict]] = []
-    while not any(k == "revision" and d["revision"] == result["revision"] for k, d in seen):
+    # the solver's revision event and the propagation's committed event come from two streams, in either order
+    while not (any(k == "revision" and d["revision"] == result["revision"] for k, d in seen) and
+               any(k == "propagation" and d["id"] == result["propagation"] and d["kind"] == "committed"
+                   for k, d in seen)):
         seen.append(got.get(timeout=60))
     mine = [d for k, d in seen if k == "propagation" and d["id"] == result["propagation"]]
     kinds = [d["kind"] for d in mine]
