@@ -63,7 +63,10 @@ function draw() {
     if (!scene) continue;
     const r = cell.getBoundingClientRect();
     if (r.bottom < 0 || r.top > h || r.width < 2) continue;
-    const x = r.left + 2; const y = h - r.bottom + 2; const cw = r.width - 4; const ch = r.height - 4;
+    // the view ends above the verdict badges, so that they never cover the door's lower half
+    const b = cell.querySelector('.badges').getBoundingClientRect();
+    const bottom = b.height > 0 && b.top > r.top + r.height / 3 ? b.top - 2 : r.bottom;
+    const x = r.left + 2; const y = h - bottom + 2; const cw = r.width - 4; const ch = bottom - r.top - 4;
     renderer.setViewport(x, y, cw, ch);
     renderer.setScissor(x, y, cw, ch);
     renderer.setClearColor(background, 1);
