@@ -67,13 +67,15 @@ def read_step_surface(data: bytes, *, name: str = "STEP file") -> BSplineSurface
     fd, path = tempfile.mkstemp(suffix=".step")
     printers = Message.DefaultMessenger_s().Printers()
     levels = [printers.Value(k).GetTraceLevel() for k in range(1, printers.Length() + 1)]
+    # The reader defines OCCT's unit parameters when the first one is made (they are process-global), so read
+    # the value to put back only once one exists: before, there is none, and it could not be put back.
+    reader = STEPControl_Reader()
     saved = Interface_Static.CVal_s("xstep.cascade.unit")
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
         for k in range(1, printers.Length() + 1):
             printers.Value(k).SetTraceLevel(Message_Gravity.Message_Fail)
-        reader = STEPControl_Reader()
         if reader.ReadFile(path) != IFSelect_RetDone:
             raise bad("OpenCASCADE cannot read it as STEP")
         Interface_Static.SetCVal_s("xstep.cascade.unit", "M")

@@ -302,3 +302,27 @@ def test_the_archetype_box_edges_are_sharp_so_its_inward_wall_is_refused_there(m
     # an inward offset of a convex sharp edge folds, whatever the wall, and is refused rather than written.
     with pytest.raises(ValidationError, match=r"^thickness: a 2 mm wall at scale 0.1 folds the inner skin at \d+ "):
         export_form(model, {"shape": "archetype", "bevel_radius": 0.05}, format="stl", scale=0.1)
+
+
+def test_reading_a_seed_first_in_a_process_leaves_occts_unit_as_it_found_it(tmp_path):
+    """OCCT's unit parameters are process-global and defined by the first reader made: a seed read before any
+    other STEP work must still put xstep.cascade.unit back (else every later STEP reader reads in metres)."""
+    import subprocess
+    import sys
+
+    from loom.models.form import DoorForm
+
+    step = tmp_path / "door.step"
+    step.write_bytes(DoorForm().evaluate({})["surface_step"].data)
+    code = ("import sys; from loom.models.form._step_read import read_step_surface; "
+            "from OCP.STEPControl import STEPControl_Reader; from OCP.Interface import Interface_Static; "
+            "STEPControl_Reader(); default = Interface_Static.CVal_s('xstep.cascade.unit'); "
+            f"read_step_surface(open({str(step)!r}, 'rb').read()); "
+            "print(default, Interface_Static.CVal_s('xstep.cascade.unit'))")
+    fresh = ("from loom.models.form._step_read import read_step_surface; "
+             "from OCP.Interface import Interface_Static; "
+             f"read_step_surface(open({str(step)!r}, 'rb').read()); print(Interface_Static.CVal_s('xstep.cascade.unit'))")
+    default, after = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert after == default
+    first = subprocess.run([sys.executable, "-c", fresh], capture_output=True, text=True, check=True).stdout.split()
+    assert first == [default]
