@@ -42,7 +42,7 @@ from PIL import Image, ImageDraw
 from loom.models.form import DoorForm
 from loom.models.form import _gltf, _shapes
 
-from ..unit.gltf_check import mesh_of
+from ..unit.gltf_check import DoorNetwork, mesh_of
 from .conftest import EXAMPLES, ROOT
 from .test_web_e2e import browser  # noqa: F401 - the same Chromium, launched with the same flags
 
@@ -77,20 +77,6 @@ model-viewer {{ width: {size}px; height: {size}px; display: block; background-co
 </script>
 </body></html>
 """
-
-
-class DoorNetwork:
-    """A project of one in-process form model at its defaults (what the evolution Workbench asks of a network)."""
-
-    def __init__(self, form: DoorForm) -> None:
-        self.interface = form.interface
-
-    def interfaces(self):  # noqa: ANN201
-        return ({"form": self.interface}, [f"form.{p.name}" for p in self.interface.inputs],
-                {"form": "loom.models.form:DoorForm"})
-
-    def read(self, paths):  # noqa: ANN001, ANN201
-        return 0, {p: self.interface[p.split(".", 1)[1]].default for p in paths}
 
 
 @pytest.fixture(scope="module")

@@ -107,3 +107,17 @@ def mesh_of(data: bytes) -> dict[str, Any]:
             "normals": accessor(doc, binary, prim["attributes"]["NORMAL"]).astype(float),
             "triangles": accessor(doc, binary, prim["indices"]).reshape(-1, 3).astype(np.int64),
             "material": doc["materials"][prim["material"]], "mode": prim.get("mode", 4)}
+
+
+class DoorNetwork:
+    """A project of one in-process form model at its defaults (what the evolution Workbench asks of a network)."""
+
+    def __init__(self, form) -> None:  # noqa: ANN001
+        self.interface = form.interface
+
+    def interfaces(self):  # noqa: ANN201
+        return ({"form": self.interface}, [f"form.{p.name}" for p in self.interface.inputs],
+                {"form": "loom.models.form:DoorForm"})
+
+    def read(self, paths):  # noqa: ANN001, ANN201
+        return 0, {p: self.interface[p.split(".", 1)[1]].default for p in paths}

@@ -20,7 +20,7 @@ import yaml
 from loom.models.form import DoorForm
 from loom.models.form import _shapes
 
-from gltf_check import assert_valid, mesh_of, remaining, three_load, validate  # beside this file (tests/unit is on sys.path)
+from gltf_check import DoorNetwork, assert_valid, mesh_of, remaining, three_load, validate  # beside this file (tests/unit is on sys.path)
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 GLB = "model/gltf-binary"
@@ -48,20 +48,6 @@ def door_glbs(form: DoorForm) -> dict[str, tuple[bytes, dict]]:
         values = form.evaluate_outputs(inputs, ["mesh_glb", "bbox", "surface_area"])
         out[label] = (values["mesh_glb"].data, values)
     return out
-
-
-class DoorNetwork:
-    """A project of one in-process form model at its defaults (what the evolution Workbench asks of a network)."""
-
-    def __init__(self, form: DoorForm) -> None:
-        self.interface = form.interface
-
-    def interfaces(self):  # noqa: ANN201
-        return ({"form": self.interface}, [f"form.{p.name}" for p in self.interface.inputs],
-                {"form": "loom.models.form:DoorForm"})
-
-    def read(self, paths):  # noqa: ANN001, ANN201
-        return 0, {p: self.interface[p.split(".", 1)[1]].default for p in paths}
 
 
 @pytest.fixture(scope="module")
