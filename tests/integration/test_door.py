@@ -10,6 +10,7 @@ import pytest
 
 from loom import AnalysisError, ValidationError
 
+from ..unit.step_check import read_step
 from .conftest import EXAMPLES, ROOT
 
 pytestmark = pytest.mark.integration
@@ -64,17 +65,12 @@ def test_exported_solids_load_back_watertight_with_their_volume(door):
 def test_the_step_files_open_in_an_independent_reader(door, tmp_path):
     from OCP.BRepGProp import BRepGProp
     from OCP.GProp import GProp_GProps
-    from OCP.IFSelect import IFSelect_RetDone
-    from OCP.STEPControl import STEPControl_Reader
 
     values = door.client.get(["glass.glass_step", "form.surface_step", "form.surface_area"], blob_data=True)
     for name, blob in (("glass", values["glass.glass_step"]), ("form", values["form.surface_step"])):
         path = tmp_path / f"{name}.step"
         path.write_bytes(blob.data)
-        reader = STEPControl_Reader()
-        assert reader.ReadFile(str(path)) == IFSelect_RetDone
-        assert reader.TransferRoots() >= 1
-        shape = reader.OneShape()
+        shape = read_step(path, unit="MM")[0]
         props = GProp_GProps()
         if name == "glass":
             BRepGProp.VolumeProperties_s(shape, props)

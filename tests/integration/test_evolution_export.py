@@ -22,6 +22,7 @@ from loom.models.form._export import step_bytes
 from loom.models.form._gltf import model_from_gltf
 from loom.services.evolution import EvolutionClient
 
+from ..unit.step_check import read_step
 from .conftest import EXAMPLES
 
 pytestmark = pytest.mark.integration
@@ -48,21 +49,8 @@ def _variant_inputs(client: EvolutionClient, sid: str, ref: str) -> dict:
 def _ocp_points(path, uv: np.ndarray) -> np.ndarray:  # noqa: ANN001
     """Points of the one face of a STEP file, by OpenCASCADE's reader and its own evaluation, in metres."""
     from OCP.BRep import BRep_Tool
-    from OCP.IFSelect import IFSelect_RetDone
-    from OCP.Interface import Interface_Static
-    from OCP.STEPControl import STEPControl_Reader
-    from OCP.TopAbs import TopAbs_FACE
-    from OCP.TopExp import TopExp_Explorer
-    from OCP.TopoDS import TopoDS
 
-    reader = STEPControl_Reader()
-    assert reader.ReadFile(str(path)) == IFSelect_RetDone
-    Interface_Static.SetCVal_s("xstep.cascade.unit", "M")
-    reader.TransferRoots()
-    faces, explorer = [], TopExp_Explorer(reader.OneShape(), TopAbs_FACE)
-    while explorer.More():
-        faces.append(TopoDS.Face_s(explorer.Current()))
-        explorer.Next()
+    faces = read_step(path, unit="M")[1]
     assert len(faces) == 1
     geom = BRep_Tool.Surface_s(faces[0])
     return np.array([[geom.Value(u, v).X(), geom.Value(u, v).Y(), geom.Value(u, v).Z()] for u, v in uv])

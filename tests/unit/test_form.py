@@ -16,6 +16,8 @@ from loom.models.form import DoorForm, Lattice
 from loom.models.form._bspline import basis
 from loom.models.form._ffd import bernstein
 
+from tests.unit.step_check import read_step
+
 @pytest.fixture(scope="module")
 def model() -> DoorForm:
     return DoorForm()
@@ -228,33 +230,20 @@ def test_glb_reloads_with_the_grid(outputs: dict) -> None:
 @pytest.mark.parametrize("inputs", [{}, {"b_pillar_scale": 1.4, "lattice": _random_lattice(7)}])
 def test_step_reloads_with_ocp_as_one_b_spline_face_of_the_same_area(model: DoorForm, inputs: dict, tmp_path) -> None:
     pytest.importorskip("OCP")
+    from OCP.BRepAdaptor import BRepAdaptor_Surface
     from OCP.BRepGProp import BRepGProp
     from OCP.GeomAbs import GeomAbs_BSplineSurface
-    from OCP.BRepAdaptor import BRepAdaptor_Surface
     from OCP.GProp import GProp_GProps
-    from OCP.IFSelect import IFSelect_RetDone
-    from OCP.STEPControl import STEPControl_Reader
-    from OCP.TopAbs import TopAbs_FACE
-    from OCP.TopExp import TopExp_Explorer
-    from OCP.TopoDS import TopoDS
 
     out = model.evaluate(inputs)
     path = tmp_path / "door.step"
     path.write_bytes(out["surface_step"].data)
-    reader = STEPControl_Reader()
-    assert reader.ReadFile(str(path)) == IFSelect_RetDone
-    reader.TransferRoots()
-    shape = reader.OneShape()
-    faces = []
-    explorer = TopExp_Explorer(shape, TopAbs_FACE)
-    while explorer.More():
-        faces.append(TopoDS.Face_s(explorer.Current()))
-        explorer.Next()
+    shape, faces = read_step(path, unit="MM")  # the file says metres: read into mm, the area comes back in mm²
     assert len(faces) == 1
     assert BRepAdaptor_Surface(faces[0]).GetType() == GeomAbs_BSplineSurface
     props = GProp_GProps()
     BRepGProp.SurfaceProperties_s(shape, props)
-    area_m2 = props.Mass() / 1e6  # OCC reads into millimetres
+    area_m2 = props.Mass() / 1e6
     assert area_m2 == pytest.approx(out["surface_area"], rel=0.01)
 
 

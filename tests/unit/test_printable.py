@@ -25,6 +25,8 @@ from loom.models.form import (
 from loom.models.form._export import step_bytes
 from loom.models.form._gltf import model_from_gltf
 
+from tests.unit.step_check import read_step
+
 trimesh = pytest.importorskip("trimesh")
 
 
@@ -48,28 +50,9 @@ def _stl(blob: Blob):  # noqa: ANN202
 
 def _ocp_faces(data: bytes, tmp_path, unit: str = "M"):  # noqa: ANN001, ANN202
     """The faces of a STEP file by OpenCASCADE's reader, in ``unit``."""
-    from OCP.IFSelect import IFSelect_RetDone
-    from OCP.Interface import Interface_Static
-    from OCP.STEPControl import STEPControl_Reader
-    from OCP.TopAbs import TopAbs_FACE
-    from OCP.TopExp import TopExp_Explorer
-    from OCP.TopoDS import TopoDS
-
     path = tmp_path / "read.step"
     path.write_bytes(data)
-    reader = STEPControl_Reader()
-    assert reader.ReadFile(str(path)) == IFSelect_RetDone
-    saved = Interface_Static.CVal_s("xstep.cascade.unit")
-    Interface_Static.SetCVal_s("xstep.cascade.unit", unit)
-    try:
-        reader.TransferRoots()
-    finally:
-        Interface_Static.SetCVal_s("xstep.cascade.unit", saved)
-    faces, explorer = [], TopExp_Explorer(reader.OneShape(), TopAbs_FACE)
-    while explorer.More():
-        faces.append(TopoDS.Face_s(explorer.Current()))
-        explorer.Next()
-    return faces
+    return read_step(path, unit)[1]
 
 
 # -- the scale -------------------------------------------------------------------------------------------------------
