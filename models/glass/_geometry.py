@@ -193,6 +193,100 @@ def layout(outline: np.ndarray, ring: np.ndarray, *, beltline: float, cavity_dep
     )
 
 
+# -- the pane's mass properties, by quadrature -----------------------------------------------------
+
+class PaneProperties(NamedTuple):
+    """The trimmed pane's volume (m**3) and centroid (m), the same solid :func:`build` makes."""
+
+    volume: float
+    centroid: tuple[float, float, float]
+
+
+#: Gauss–Legendre nodes per slab, and the tallest slab (m).  The shell's width in y is smooth but has a square
+#: root singularity ``AXIS_MARGIN`` (or more) beyond the pane's reach; slabs of half that height keep the
+#: quadrature error below 1e-13 relative (Bernstein ellipse ρ ≥ 2.6, ρ^-32).
+_GAUSS = np.polynomial.legendre.leggauss(16)
+_SLAB = 2.0 * AXIS_MARGIN
+
+
+def pane_properties(lay: Layout) -> PaneProperties:
+    """Volume and centroid of the pane: the cylindrical shell about the glass axis, on its outboard side,
+    trimmed by the prism (along y) of the outline and the below-belt band — what :func:`_pane` builds in OCC.
+
+    At height z (u = z − z_axis) the shell spans y − y_axis ∈ [√(r_i² − u²), √(r_o² − u²)], a width w(u)
+    that does not depend on x.  So, with L(z) the length and M(z) the first moment in x of the trim's
+    section at z::
+
+        V = ∫ w L dz      x̄ = ∫ w M dz / V      z̄ = ∫ w L z dz / V
+        ȳ = y_axis + (r_o² − r_i²) / 2 · ∫ L dz / V         (∫ y dy over the shell's span)
+
+    L and M are piecewise polynomial (degree 1 and 2) between the heights of the outline's vertices, the
+    band's ends and where the outline crosses the band's sides; each piece is integrated by Gauss–Legendre.
+    No CadQuery: this is how a dry run's verdict gets the pane's mass without building a solid.
+    """
+    ring = lay.ring
+    a, b = ring, np.roll(ring, -1, axis=0)
+    band = lay.z_bottom < ring[:, 1].min() - 1e-6
+    x_f, x_r = lay.chord
+    z_band = (lay.z_bottom, lay.overlap_top + 1e-3)
+    breaks = [ring[:, 1], np.array([lay.z_bottom, lay.z_top])]
+    if band:
+        breaks.append(np.array(z_band))
+        for x in (x_f, x_r):  # where the outline's edges cross the band's vertical sides
+            dx = b[:, 0] - a[:, 0]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                f = (x - a[:, 0]) / dx
+            cross = (dx != 0) & (f > 0) & (f < 1)
+            breaks.append(a[cross, 1] + f[cross] * (b[cross, 1] - a[cross, 1]))
+    levels = np.unique(np.clip(np.concatenate(breaks), lay.z_bottom, lay.z_top))
+    # Split every piece into slabs no taller than _SLAB, then place the nodes.
+    lo, hi = levels[:-1], levels[1:]
+    count = np.maximum(1, np.ceil((hi - lo) / _SLAB)).astype(int)
+    starts = np.repeat(lo, count) + (np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)) * \
+        np.repeat((hi - lo) / count, count)
+    heights = np.repeat((hi - lo) / count, count)
+    t, wt = _GAUSS
+    z = (starts[:, None] + heights[:, None] * (t[None, :] + 1.0) / 2.0).ravel()
+    dz = (heights[:, None] * wt[None, :] / 2.0).ravel()
+
+    length, moment = _section(a, b, z)
+    if band:
+        inside = (z > z_band[0]) & (z < z_band[1])
+        clipped_l, clipped_m = _section(a, b, z, clip=(x_f, x_r))
+        length = length + inside * ((x_r - x_f) - clipped_l)
+        moment = moment + inside * ((x_r ** 2 - x_f ** 2) / 2.0 - clipped_m)
+    u = z - lay.z_axis
+    w = np.sqrt(lay.r_outer ** 2 - u ** 2) - np.sqrt(lay.r_inner ** 2 - u ** 2)
+    volume = float(np.sum(dz * w * length))
+    area = float(np.sum(dz * length))
+    centroid = (float(np.sum(dz * w * moment)) / volume,
+                lay.y_axis + 0.5 * (lay.r_outer ** 2 - lay.r_inner ** 2) * area / volume,
+                float(np.sum(dz * w * length * z)) / volume)
+    return PaneProperties(volume, centroid)
+
+
+def _section(a: np.ndarray, b: np.ndarray, z: np.ndarray,
+             clip: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Length and first moment in x of the polygon's section at each height ``z`` (even–odd rule),
+    of the part within ``clip`` = (x_min, x_max) when given."""
+    z1, z2 = a[:, 1], b[:, 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        f = (z[:, None] - z1[None, :]) / (z2 - z1)[None, :]
+    meets = (np.minimum(z1, z2)[None, :] <= z[:, None]) & (z[:, None] < np.maximum(z1, z2)[None, :])
+    x = a[None, :, 0] + f * (b[:, 0] - a[:, 0])[None, :]
+    # A node never lies at a vertex's height (they are the pieces' ends), so each row meets an even number
+    # of edges; the rest sort to the end as a far sentinel, paired with itself (length 0).
+    far = float(max(a[:, 0].max(), 0.0)) + 1.0
+    x = np.where(meets, x, far)
+    if x.shape[1] % 2:
+        x = np.hstack([x, np.full((len(x), 1), far)])
+    x = np.sort(x, axis=1)
+    start, end = x[:, 0::2], x[:, 1::2]
+    if clip is not None:
+        start, end = np.clip(start, *clip), np.clip(end, *clip)
+    return (end - start).sum(axis=1), ((end ** 2 - start ** 2) / 2.0).sum(axis=1)
+
+
 # -- solids --------------------------------------------------------------------------------------
 
 @dataclass(eq=False)

@@ -1,5 +1,10 @@
 """``GlassSubsystem``: the door's moveable glass, as CadQuery solids, and whether it fits.
 
+The numbers (the fit, the pane's mass and centroid, the loads) are worked out without CadQuery —
+the pane's volume and centroid by quadrature over the same trimmed shell (``_geometry.pane_properties``,
+equal to OCC's measure of the built solid to 1e-11) — so a dry run that asks only for them builds no
+solid; the solids are built, and measured by OCC in the tests, when the STEP or STL is asked for.
+
 The pane is a cylindrical shell (outer radius ``glass_radius``, thickness
 ``thickness``) about an axis parallel to x, trimmed by the prism of the window
 outline and extended ``belt_overlap`` below the beltline, where the regulator's
@@ -47,12 +52,12 @@ _LOAD = (*_FRICTION, "density", "seal_clearance", "regulator_efficiency")
 class GlassSubsystem(Model):
     """The moveable glass subsystem of a car door: pane, run channels, regulator rails.
 
-    Builds the solids with CadQuery (imported on first evaluation, never at import),
-    checks that the pane drops into the door, and works out the regulator's load.
+    Checks that the pane drops into the door and works out the regulator's load with plain numpy; builds
+    the solids with CadQuery (imported on first need, never at import) only for the STEP and STL files.
     """
 
     name = "glass"
-    version = "1"
+    version = "2"  # 2: the pane's volume and centroid by quadrature, not by measuring the CadQuery solid
 
     def setup(self) -> None:
         # -- from the form ---------------------------------------------------------------------
@@ -138,7 +143,7 @@ class GlassSubsystem(Model):
         return self.evaluate_outputs(inputs, None)
 
     def evaluate_outputs(self, inputs: Mapping[str, Any], outputs: Collection[str] | None) -> dict[str, Any]:
-        """Like :meth:`evaluate`; the STEP and STL files are exported only when ``outputs`` asks for them."""
+        """Like :meth:`evaluate`; the solids are built, and the STEP and STL exported, only when ``outputs`` asks."""
         who = self._who
         outline = inputs["window_outline"]
         try:
@@ -155,15 +160,9 @@ class GlassSubsystem(Model):
             )
         except _geometry.LayoutError as exc:
             raise AnalysisError(who, f"{who}: {exc}", metadata={"inputs": ",".join(exc.inputs)}) from exc
-        try:
-            solids = _geometry.build(lay)
-        except _geometry.BuildError as exc:
-            raise AnalysisError(
-                who, f"{who}: cannot build the pane from window_outline, glass_radius and thickness: {exc}",
-                metadata={"inputs": "window_outline,glass_radius,thickness"}) from exc
-
-        mass = solids.pane_volume * inputs["density"]
-        _, yc, zc = solids.pane_centroid
+        pane = _geometry.pane_properties(lay)  # by quadrature: the verdict and the load need no solid
+        mass = pane.volume * inputs["density"]
+        _, yc, zc = pane.centroid
         phi_c = math.atan2(zc - lay.z_axis, yc - lay.y_axis)
         weight_along_path = mass * G * lay.max_weight_factor(phi_c)
         friction = inputs["channel_friction"] * inputs["seal_preload"] * (2 * lay.edges_engaged + 2 * lay.belt_length)
@@ -173,7 +172,7 @@ class GlassSubsystem(Model):
         travel_ok = lay.travel <= lay.available_travel
         clear_ok = clearance_mm >= inputs["min_clearance"]
         result: dict[str, Any] = {
-            "pane_area": solids.pane_volume / t,
+            "pane_area": pane.volume / t,
             "pane_mass": mass,
             "pane_height": lay.pane_height,
             "travel": lay.travel,
@@ -188,10 +187,11 @@ class GlassSubsystem(Model):
         }
         if outputs is None or {"glass_step", "glass_stl"} & set(outputs):
             try:
-                step, stl = solids.files()
+                step, stl = _geometry.build(lay).files()
             except _geometry.BuildError as exc:
-                raise AnalysisError(who, f"{who}: cannot export the solids built from window_outline, glass_radius "
-                                         f"and thickness: {exc}") from exc
+                raise AnalysisError(
+                    who, f"{who}: cannot build the pane, channels and rails from window_outline, glass_radius and "
+                         f"thickness: {exc}", metadata={"inputs": "window_outline,glass_radius,thickness"}) from exc
             result["glass_step"], result["glass_stl"] = Blob("model/step", step), Blob("model/stl", stl)
         return result
 

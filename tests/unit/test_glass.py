@@ -254,11 +254,84 @@ def test_negative_thickness_is_caught_by_bounds(model):
         "glass.window_outline: shape 4x2 does not match anyx3"]
 
 
-def test_the_files_are_exported_only_when_asked_for(model):
+def test_the_numbers_alone_build_no_solid(model):
     GlassSubsystem.cache_clear()
-    verdict = model.evaluate_outputs(inputs(model), ["fits_in_door", "pane_mass"])
-    assert "glass_step" not in verdict and "glass_stl" not in verdict
-    solids = _solids(model)  # the same build, from the cache, not yet exported
-    assert solids._files is None
+    numbers = [p.name for p in model.interface.outputs if p.name not in ("glass_step", "glass_stl")]
+    verdict = model.evaluate_outputs(inputs(model), numbers)
+    assert set(verdict) == set(numbers)
+    assert GlassSubsystem.cache_info() == (0, 0, 0, _geometry.CACHE.maxsize)  # nothing was built
     full = model.evaluate(inputs(model))
-    assert full["glass_step"].data == solids.step and full["pane_mass"] == verdict["pane_mass"]
+    assert GlassSubsystem.cache_info().misses == 1
+    assert all(full[k] == verdict[k] for k in numbers)  # the same numbers whether or not the files were asked
+
+
+def test_a_verdict_does_not_load_cadquery():
+    code = ("import sys; from loom.models.glass import GlassSubsystem; m = GlassSubsystem(); "
+            "v = {p.name: p.default for p in m.interface.inputs}; "
+            "out = m.evaluate_outputs(v, ['fits_in_door', 'pane_mass', 'regulator_load']); "
+            "print(out['fits_in_door'], 'cadquery' in sys.modules, 'OCP' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=str(__import__("pathlib").Path(__file__).resolve().parents[2]))
+    assert out.stdout.split() == ["True", "False", "False"]
+
+
+# -- the pane's volume and centroid without CadQuery ---------------------------------------------
+def _layout(model, outline, **changes):
+    from loom.models.glass._outline import polygon_xz, simplify
+
+    v = inputs(model, window_outline=outline, **changes)
+    return _geometry.layout(v["window_outline"], simplify(polygon_xz(v["window_outline"])),
+                            beltline=v["beltline_height"], cavity_depth=v["cavity_depth"], radius=v["glass_radius"],
+                            thickness=v["thickness"] / 1000, tangent_depth=v["tangent_depth"],
+                            belt_overlap=v["belt_overlap"], seal_clearance=v["seal_clearance"],
+                            inner_panel_gap=v["inner_panel_gap"])
+
+
+def _rectangle(x0, x1, z0, z1):
+    pts = [(x0, 0.0, z0), (x1, 0.0, z0), (x1, 0.0, z1), (x0, 0.0, z1)]
+    return np.array([*pts, pts[0]])
+
+
+@pytest.mark.parametrize("z_low", [BELT - 0.05, BELT])  # below the belt band's bottom, and on the beltline
+def test_a_rectangular_pane_has_the_closed_form_volume_and_centroid(model, z_low):
+    # The shell at u = z - z_axis spans sqrt(r_i² - u²) .. sqrt(r_o² - u²) in y, so over a rectangle
+    # [x0, x1] x [z_bottom, z1] (the band below the belt has the rectangle's width)
+    #   V = (x1 - x0) [S(r_o) - S(r_i)],  S(r) = ∫ sqrt(r² - u²) du = (u sqrt(r² - u²) + r² asin(u / r)) / 2
+    #   ∫ u sqrt(r² - u²) du = -(r² - u²)^(3/2) / 3,   ∫ y dy over the span = (r_o² - r_i²) / 2.
+    x0, x1, z1 = 0.3, 1.0, 1.1
+    lay = _layout(model, _rectangle(x0, x1, z_low, z1))
+    z0 = min(z_low, BELT - inputs(model)["belt_overlap"])
+    assert lay.z_bottom == pytest.approx(z0)
+    ro, ri = lay.r_outer, lay.r_inner
+    u0, u1 = z0 - lay.z_axis, z1 - lay.z_axis
+
+    def span(f):
+        return (f(ro, u1) - f(ro, u0)) - (f(ri, u1) - f(ri, u0))
+
+    w0 = span(lambda r, u: (u * np.sqrt(r * r - u * u) + r * r * np.arcsin(u / r)) / 2)
+    w1 = span(lambda r, u: -((r * r - u * u) ** 1.5) / 3)
+    volume = (x1 - x0) * w0
+    centroid = ((x0 + x1) / 2, lay.y_axis + (ro ** 2 - ri ** 2) / 2 * (x1 - x0) * (z1 - z0) / volume,
+                lay.z_axis + w1 / w0)
+    pane = _geometry.pane_properties(lay)
+    assert pane.volume == pytest.approx(volume, rel=1e-12)
+    assert np.abs(np.subtract(pane.centroid, centroid)).max() < 1e-12
+
+
+def _wavy(seed: int) -> np.ndarray:
+    """A concave opening: the stand-in's with its top edge rippled and its front pillar notched."""
+    rng = np.random.default_rng(seed)
+    top = [(x, 1.05 + 0.06 * np.sin(7 * x) + rng.uniform(-0.01, 0.01)) for x in np.linspace(1.0, 0.25, 12)]
+    pts = [(0.22, BELT + 0.02), (1.01, BELT + 0.02), *top, (0.30, 0.85), (0.26, 0.80)]
+    ring = [(x, 0.0, z) for x, z in pts]
+    return np.array([*ring, ring[0]])
+
+
+@pytest.mark.parametrize("outline", [stand_in_outline(1.0), stand_in_outline(1.4), stand_in_outline(0.7),
+                                     _wavy(1), _wavy(2)], ids=["scale-1", "scale-1.4", "scale-0.7", "wavy-1", "wavy-2"])
+def test_the_pane_by_quadrature_is_occs_measure_of_the_built_solid(model, outline):
+    lay = _layout(model, outline)
+    pane = _geometry.pane_properties(lay)
+    solids = _geometry.build(lay)  # OCC measures the CadQuery solid: an independent reader of the same pane
+    assert pane.volume == pytest.approx(solids.pane_volume, rel=1e-9)
+    assert np.abs(np.subtract(pane.centroid, solids.pane_centroid)).max() < 1e-9  # m
