@@ -10,9 +10,10 @@ and the trivial echo servicer of ``_common.py``, all on loopback.
   sampled surfaces (DoorForm.sample_variants) and nine GLBs.  Floor: a bare gRPC
   unary round trip (echo).  Goal (issue 12) with the shipped spec ≤ 20 ms.
 - A generation with verdicts: CheckVariants of a new generation — eight dry-run
-  propagations through form, glass (CadQuery), cost and ergonomics, concurrently
+  propagations through form, glass, cost and ergonomics, concurrently
   (the origin's verdict carries over).  Floor: one dry run of one variant through
-  the same SolverClient.  Goal (issue 12) with the shipped spec ≤ 0.5 s.
+  the same SolverClient, asking for the verdicts' outputs as the service does.  Goal
+  (issue 12) with the shipped spec ≤ 0.5 s.
 
 Both are measured with the lattice genes alone (the shipped spec less its bone
 gene) and with examples/door/genes.yaml as shipped (styling handles, free lattice
@@ -37,6 +38,9 @@ PROJECT = ROOT / "examples" / "door" / "project.yaml"
 
 #: The goals of issue 12, with the shipped spec: a generation with its nine meshes, and its verdicts (s).
 GOAL_PHENOTYPES, GOAL_VERDICTS = 0.020, 0.5
+#: The shipped spec's verdicts (all of them outputs, as are its constraints' paths): what CheckVariants asks
+#: each dry run for.
+VERDICTS = yaml.safe_load(GENES.read_text())["verdicts"]
 
 
 def lattice_only() -> str:
@@ -103,7 +107,7 @@ def main() -> None:
                 for _ in range(args.check_rounds):
                     evo.mutate(sid)
                     values = _values_of_variant(evo, sid)
-                    floors += time_calls(lambda: solver.propagate(values, dry_run=True), 1)  # noqa: B023
+                    floors += time_calls(lambda: solver.propagate(values, dry_run=True, outputs=VERDICTS), 1)  # noqa: B023
                     checks += time_calls(lambda: evo.check(sid), 1)  # noqa: B023
                 one_dry_run_floor += floors
                 rows.append((f"verdicts, 9 dry runs, {label}", checks, median(floors)))
