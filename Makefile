@@ -147,8 +147,10 @@ lint: setup tools $(GOOGLE_RPC)/status.proto
 contract-release: tools $(GOOGLE_RPC)/status.proto
 	$(TOOLS)/buf build --exclude-source-info -o $(RELEASED)
 
+# The test files run on every core (pytest-xdist), each file's tests together in one worker: the integration tests
+# wait mostly on processes they start, so two workers on two cores halve the wall time.
 test: setup lint node-hosts fmu-tools interop-venv gltf-validator chromium
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest --numprocesses auto --dist loadfile
 
 test-unit: setup gltf-validator
 	$(BIN)/python -m pytest tests/unit
