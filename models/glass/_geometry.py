@@ -202,9 +202,10 @@ class PaneProperties(NamedTuple):
     centroid: tuple[float, float, float]
 
 
-#: Gauss–Legendre nodes per slab, and the tallest slab (m).  The shell's width in y is smooth but has a square
-#: root singularity ``AXIS_MARGIN`` (or more) beyond the pane's reach; slabs of half that height keep the
-#: quadrature error below 1e-13 relative (Bernstein ellipse ρ ≥ 2.6, ρ^-32).
+#: Gauss–Legendre nodes per slab, and the tallest slab (m).  The shell's width in y is smooth on the pane but
+#: has a square-root singularity ``AXIS_MARGIN`` or more beyond its reach (:func:`layout` refuses less); a
+#: slab whose half-height is that margin has the singularity at least one half-height outside it, where
+#: 16 nodes converge as (2 + √3)^-32 ≈ 5e-19 (Bernstein ellipse): the error is rounding.
 _GAUSS = np.polynomial.legendre.leggauss(16)
 _SLAB = 2.0 * AXIS_MARGIN
 
@@ -242,9 +243,9 @@ def pane_properties(lay: Layout) -> PaneProperties:
     # Split every piece into slabs no taller than _SLAB, then place the nodes.
     lo, hi = levels[:-1], levels[1:]
     count = np.maximum(1, np.ceil((hi - lo) / _SLAB)).astype(int)
-    starts = np.repeat(lo, count) + (np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)) * \
-        np.repeat((hi - lo) / count, count)
     heights = np.repeat((hi - lo) / count, count)
+    index = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)  # a slab's place in its piece
+    starts = np.repeat(lo, count) + index * heights
     t, wt = _GAUSS
     z = (starts[:, None] + heights[:, None] * (t[None, :] + 1.0) / 2.0).ravel()
     dz = (heights[:, None] * wt[None, :] / 2.0).ravel()
