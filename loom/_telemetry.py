@@ -8,16 +8,21 @@ the engine and the clients test that one attribute and do no span work.  On, whe
   unset and ``OTEL_EXPORTER_OTLP_ENDPOINT`` or ``OTEL_EXPORTER_OTLP_TRACES_ENDPOINT`` is set,
 
 :func:`configure` makes a :class:`Tracer` that exports through the OpenTelemetry SDK's exporters (OTLP over
-gRPC from ``opentelemetry-exporter-otlp-proto-grpc``, which reads its endpoint, headers, TLS and timeout from
-the ``OTEL_EXPORTER_OTLP_*`` variables itself; or the console).
+gRPC from ``opentelemetry-exporter-otlp-proto-grpc``, which reads its endpoint, headers, TLS, timeout and
+compression from the ``OTEL_EXPORTER_OTLP_*`` variables itself; or the console).
 
 Why not the SDK's own tracer: a span of the SDK, with its context attached, the W3C propagators' inject and
 extract and its span processor, costs about 70 µs on the caller's side of a hop and 100 µs on the host's
 (measured on the 2-core machine), which is more than a third of a whole model call; issue 10 asks for ≤ 5 %.
-So a span here is a small record made on the way — two ids, two clock readings, the attributes — and the
-SDK's objects (``ReadableSpan``) are built from it afterwards, on a thread of its own, in batches handed to
-the SDK's exporter.  What reaches the collector is the same: the same ids, parents, kinds, times, attributes,
-status and exception events, the resource with ``service.name``.
+So a span here is a small record made on the way — two ids, two clock readings, the attributes — and it is
+exported afterwards, on a thread of its own, in batches.  To OTLP a batch is encoded in one pass straight
+into opentelemetry-proto's ``ExportTraceServiceRequest`` (:class:`_OtlpEncoder`), which the SDK's own OTLP
+exporter sends (:func:`_otlp_exporter`: its ``_translate_data`` step is the only part replaced; its channel,
+TLS, headers, timeout, compression and retries are the SDK's).  Building the SDK's ``ReadableSpan`` and
+translating those cost about nine times as much CPU (``benchmarks/bench_telemetry.py``); other exporters
+(console, the tests' in-memory one) still get ``ReadableSpan``.  What reaches the collector is the same: the
+same ids, parents, kinds, times, attributes, status and exception events, the resource with
+``service.name``, the scope ``loom``.
 
 Trace context travels as a W3C ``traceparent`` in gRPC metadata (:func:`inject`, :func:`extract`), written
 and parsed here; ``tracestate`` of an incoming call is passed on to the calls made under it.  Sampling follows
@@ -31,6 +36,7 @@ from __future__ import annotations
 
 import atexit
 import contextvars
+import functools
 import logging
 import os
 import random
@@ -175,6 +181,9 @@ class Tracer:
         self.resource = Resource.create({"service.name": env.get("OTEL_SERVICE_NAME") or service_name})
         self.scope = InstrumentationScope("loom", __version__)
         self.exporter = exporter
+        #: OTLP straight from the records when the exporter takes a request (:func:`_otlp_exporter`'s does).
+        self.encoder = _OtlpEncoder(self.resource, self.scope) if getattr(exporter, "takes_otlp_requests", False) \
+            else None
         self.sampler = _Sampler(env.get("OTEL_TRACES_SAMPLER", ""), env.get("OTEL_TRACES_SAMPLER_ARG", ""))
         self.simple = simple
         self.delay = _env_int(env, "OTEL_BSP_SCHEDULE_DELAY", 5000) / 1000.0
@@ -245,15 +254,18 @@ class Tracer:
             self._idle.set()
 
     def _export(self, spans: list[Span]) -> None:
-        readable = []
-        for k, span in enumerate(spans, start=1):
-            readable.append(self._readable(span))
-            if k % 32 == 0:
-                time.sleep(0)  # let a thread that serves calls have the interpreter between spans
         try:
-            self.exporter.export(readable)
+            if self.encoder is not None:
+                payload: Any = self.encoder.request(spans)
+            else:
+                payload = []
+                for k, span in enumerate(spans, start=1):
+                    payload.append(self._readable(span))
+                    if k % 32 == 0:
+                        time.sleep(0)  # let a thread that serves calls have the interpreter between spans
+            self.exporter.export(payload)
         except Exception:  # noqa: BLE001 - an exporter's failure never reaches the traced code
-            log.exception("tracing: exporting %d spans failed", len(readable))
+            log.exception("tracing: exporting %d spans failed", len(spans))
 
     def _readable(self, span: Span) -> Any:
         from opentelemetry.sdk.trace import Event, ReadableSpan
@@ -358,9 +370,136 @@ def _exporter_from_env() -> Any:
                 or os.environ.get("OTEL_EXPORTER_OTLP_PROTOCOL") or "grpc").strip().lower()
     if protocol != "grpc":
         raise ValueError(f"OTLP protocol {protocol!r}: Loom ships the OTLP exporter over gRPC only (protocol grpc)")
-    from opentelemetry.exporter.otlp.proto.grpc.trace_exporter import OTLPSpanExporter
+    return _otlp_exporter()
 
-    return OTLPSpanExporter()
+
+_OTLP_EXPORTER: type | None = None
+
+
+def _otlp_exporter(**kwargs: Any) -> Any:
+    """The SDK's OTLP/gRPC span exporter, taking a ready ``ExportTraceServiceRequest`` as well as ReadableSpans.
+
+    Everything but the translate step is the SDK's ``OTLPSpanExporter``: the ``OTEL_EXPORTER_OTLP_*`` (and
+    ``_TRACES_*``) endpoint, insecure, certificates, headers, timeout and compression; the channel; the retries
+    with back-off on UNAVAILABLE and the other transient codes.  ``kwargs`` go to its constructor.
+    """
+    global _OTLP_EXPORTER
+    if _OTLP_EXPORTER is None:
+        from opentelemetry.exporter.otlp.proto.grpc.trace_exporter import OTLPSpanExporter
+        from opentelemetry.proto.collector.trace.v1.trace_service_pb2 import ExportTraceServiceRequest
+
+        class LoomOTLPSpanExporter(OTLPSpanExporter):
+            """``OTLPSpanExporter`` whose ``export`` also takes a request :class:`_OtlpEncoder` built."""
+
+            takes_otlp_requests = True
+
+            def _translate_data(self, data: Any) -> Any:
+                if isinstance(data, ExportTraceServiceRequest):
+                    return data  # encoded once, before the first attempt: a retry sends the same request
+                return super()._translate_data(data)
+
+            def _count_data(self, data: Any) -> int:
+                if isinstance(data, ExportTraceServiceRequest):
+                    return sum(len(scope.spans) for rs in data.resource_spans for scope in rs.scope_spans)
+                return super()._count_data(data)
+
+        _OTLP_EXPORTER = LoomOTLPSpanExporter
+    return _OTLP_EXPORTER(**kwargs)
+
+
+class _OtlpEncoder:
+    """Loom's span records as one OTLP ``ExportTraceServiceRequest``, in one pass, with opentelemetry-proto's
+    generated messages: field for field what the SDK's ``encode_spans`` makes of the ``ReadableSpan``s
+    :meth:`Tracer._readable` would build (``tests/unit/test_telemetry.py`` compares the two).
+
+    Most of the SDK's cost is one ``KeyValue`` and one ``AnyValue`` message made per attribute.  Here an
+    attribute whose value is a str (up to :data:`CACHED_STR` characters), an int or a bool is serialized once,
+    as a ``Span`` holding that one attribute, and kept (up to :data:`CACHE` of them; then the cache starts
+    again); a span's attributes are the concatenation of those bytes merged into the span, which is what the
+    protobuf encoding of a repeated field is.  Other values (lists, floats, None, …) are encoded each time by
+    the SDK's own attribute encoder, which also encodes the resource and the scope, once.
+    """
+
+    CACHE = 4096
+    CACHED_STR = 256
+
+    def __init__(self, resource: Any, scope: Any) -> None:
+        from opentelemetry.exporter.otlp.proto.common._internal import (
+            _encode_attributes,
+            _encode_instrumentation_scope,
+            _encode_resource,
+        )
+        from opentelemetry.proto.collector.trace.v1.trace_service_pb2 import ExportTraceServiceRequest
+        from opentelemetry.proto.trace.v1.trace_pb2 import Span as PbSpan
+        from opentelemetry.proto.trace.v1.trace_pb2 import SpanFlags, Status
+        from opentelemetry.trace import StatusCode
+
+        self._request = ExportTraceServiceRequest
+        self._attributes = _encode_attributes
+        self._pb_span = PbSpan
+        self._resource = _encode_resource(resource)
+        self._resource_schema = resource.schema_url
+        self._scope = _encode_instrumentation_scope(scope)
+        self._scope_schema = scope.schema_url
+        self._kinds = {"server": PbSpan.SPAN_KIND_SERVER, "client": PbSpan.SPAN_KIND_CLIENT}
+        self._internal = PbSpan.SPAN_KIND_INTERNAL
+        self._local = SpanFlags.SPAN_FLAGS_CONTEXT_HAS_IS_REMOTE_MASK
+        self._remote = self._local | SpanFlags.SPAN_FLAGS_CONTEXT_IS_REMOTE_MASK
+        self._error = StatusCode.ERROR.value
+        self._status = Status
+        self._cache: dict[tuple[str, Any, type], bytes] = {}
+
+    def request(self, spans: Iterable[Span]) -> Any:
+        request = self._request()
+        scope_spans = request.resource_spans.add(resource=self._resource, schema_url=self._resource_schema) \
+            .scope_spans.add(scope=self._scope, schema_url=self._scope_schema)
+        add = scope_spans.spans.add
+        kinds, internal, local, remote = self._kinds, self._internal, self._local, self._remote
+        for k, span in enumerate(spans, start=1):
+            parent = span.parent
+            pb = add(trace_id=span.trace_id.to_bytes(16, "big"), span_id=span.span_id.to_bytes(8, "big"),
+                     trace_state=_trace_state(span.tracestate) if span.tracestate else None,
+                     parent_span_id=parent.span_id.to_bytes(8, "big") if parent is not None else None,
+                     name=span.name, kind=kinds.get(span.kind, internal), start_time_unix_nano=span.start_ns,
+                     end_time_unix_nano=span.end_ns, flags=remote if parent is not None and parent.remote else local)
+            if span.attributes:
+                pb.MergeFromString(self._encoded(span.attributes))
+            if span.error is None:
+                pb.status.SetInParent()  # UNSET: the SDK sends an empty status, not none
+            else:
+                exc = span.error
+                pb.status.code = self._error
+                pb.status.message = f"{type(exc).__name__}: {exc}"
+                pb.events.add(name="exception", time_unix_nano=span.end_ns, attributes=self._attributes(
+                    {"exception.type": type(exc).__qualname__, "exception.message": str(exc)}))
+            if k % 32 == 0:
+                time.sleep(0)  # let a thread that serves calls have the interpreter between spans
+        return request
+
+    def _encoded(self, attributes: dict[str, Any]) -> bytes:
+        cache = self._cache
+        parts = []
+        for key, value in attributes.items():
+            kind = value.__class__
+            cacheable = kind is int or kind is bool or (kind is str and len(value) <= self.CACHED_STR)
+            entry = (key, value, kind)
+            part = cache.get(entry) if cacheable else None
+            if part is None:
+                part = self._pb_span(attributes=self._attributes({key: value})).SerializeToString()
+                if cacheable and part:  # (an int beyond int64 is left out, with the SDK's log line, each time)
+                    if len(cache) >= self.CACHE:
+                        cache.clear()
+                    cache[entry] = part
+            parts.append(part)
+        return b"".join(parts)
+
+
+@functools.lru_cache(maxsize=64)
+def _trace_state(header: str) -> str:
+    """``tracestate`` as the SDK sends it: parsed by its rules (an invalid one is sent empty), joined again."""
+    from opentelemetry.trace import TraceState
+
+    return ",".join(f"{key}={value}" for key, value in TraceState.from_header([header]).items())
 
 
 def shutdown() -> None:

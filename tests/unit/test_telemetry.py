@@ -7,6 +7,7 @@ import json
 import logging
 import subprocess
 import sys
+from typing import Any
 
 import pytest
 
@@ -214,3 +215,215 @@ def test_a_full_queue_drops_spans_and_never_blocks_the_traced_code():
     assert tracer.dropped == 500
     tracer.shutdown()
     assert len(exporter.get_finished_spans()) == 1000
+
+
+# -- OTLP straight from the records (what a collector receives) --------------------------------------------------
+TRACE_SERVICE = "opentelemetry.proto.collector.trace.v1.TraceService"
+
+
+class Receiver:
+    """An OTLP/gRPC trace endpoint on loopback that keeps each Export's request as the bytes that came over the
+    wire (no deserializer: the test reads them with opentelemetry-proto's classes) and its metadata.
+    ``fail_first``: answer that many calls UNAVAILABLE first, as a collector that is restarting."""
+
+    def __init__(self, fail_first: int = 0) -> None:
+        import queue
+        from concurrent import futures
+
+        import grpc
+
+        self.calls: queue.Queue = queue.Queue()
+        self.fail_first = fail_first
+
+        def export(raw: bytes, context):  # noqa: ANN001
+            self.calls.put((raw, dict(context.invocation_metadata())))
+            if self.fail_first > 0:
+                self.fail_first -= 1
+                context.abort(grpc.StatusCode.UNAVAILABLE, "restarting")
+            return b""  # an empty ExportTraceServiceResponse
+
+        handler = grpc.method_handlers_generic_handler(TRACE_SERVICE, {"Export": grpc.unary_unary_rpc_method_handler(export)})
+        self.server = grpc.server(futures.ThreadPoolExecutor(max_workers=2), handlers=[handler])
+        self.port = self.server.add_insecure_port("127.0.0.1:0")
+        self.server.start()
+
+    def next(self) -> tuple[Any, dict[str, str]]:
+        """The next Export call's request, parsed from its bytes, and its metadata (waits up to 30 s)."""
+        from opentelemetry.proto.collector.trace.v1.trace_service_pb2 import ExportTraceServiceRequest
+
+        raw, metadata = self.calls.get(timeout=30)
+        return ExportTraceServiceRequest.FromString(raw), metadata
+
+
+@pytest.fixture
+def receiver():
+    r = Receiver()
+    yield r
+    r.server.stop(0)
+
+
+def any_value(value) -> Any:  # noqa: ANN001
+    """An OTLP AnyValue as Python: the reader side, written from the .proto, not from Loom's encoder."""
+    which = value.WhichOneof("value")
+    if which is None:
+        return None
+    if which == "array_value":
+        return [any_value(v) for v in value.array_value.values]
+    if which == "kvlist_value":
+        return {kv.key: any_value(kv.value) for kv in value.kvlist_value.values}
+    return getattr(value, which)
+
+
+def attributes(pb_attributes) -> dict[str, Any]:  # noqa: ANN001
+    return {kv.key: any_value(kv.value) for kv in pb_attributes}
+
+
+def some_records(tracer: _telemetry.Tracer) -> list[_telemetry.Span]:
+    """A small trace as Loom makes one: a root with every attribute type, a client child, a server span under a
+    remote parent with tracestate, and a failure."""
+    records = []
+    root = tracer.start_span("loom.propagate", parent=None, attributes={
+        "loom.base_revision": 3, "loom.dry_run": False, "loom.changes": 2, "loom.inputs": ["a.x", "b.y"],
+        "loom.message": "door: pillar ×1.4", "loom.ratio": 0.25, "loom.delta": -7, "loom.big": 2**62,
+        "loom.none": None, "loom.blob": b"\x00\xff", "loom.map": {"k": 1, "s": "v"}, "loom.tuple": (1.5, 2.5)})
+    with root:
+        with tracer.start_span("loom.evaluate form", kind="client", attributes={
+                "loom.model": "form", "loom.iteration": 0, "loom.loop": "", "loom.cache_hit": False}) as client:
+            client.set_attribute("loom.request_bytes", 120)
+        records.append(client)
+        incoming = _telemetry.Parent(client.trace_id, client.span_id, True, True, "ven=a1,other=b2")
+        with tracer.start_span("ModelServicer/EvaluateModel", parent=incoming, kind="server", attributes={
+                "rpc.system": "grpc", "rpc.method": "EvaluateModel", "loom.model": "form"}) as server:
+            pass
+        records.append(server)
+        with pytest.raises(ValueError), tracer.start_span("loom.evaluate cost", kind="client") as failed:
+            raise ValueError("glass.thickness: 2 m is above the maximum 12 mm")
+        records.append(failed)
+        root.set_attribute("loom.revision", 4)
+    records.append(root)
+    return records
+
+
+def test_otlp_is_encoded_from_the_records_and_sent_as_they_say(receiver, monkeypatch):
+    import loom
+    from opentelemetry.proto.trace.v1.trace_pb2 import Span as PbSpan
+    from opentelemetry.proto.trace.v1.trace_pb2 import Status
+    from opentelemetry.sdk.version import __version__ as sdk_version
+
+    monkeypatch.setenv("OTEL_EXPORTER_OTLP_ENDPOINT", f"http://127.0.0.1:{receiver.port}")
+    monkeypatch.setenv("OTEL_EXPORTER_OTLP_HEADERS", "x-loom-test=abc,x-tenant=door%20team")
+    monkeypatch.setenv("OTEL_EXPORTER_OTLP_COMPRESSION", "gzip")
+    monkeypatch.setenv("OTEL_RESOURCE_ATTRIBUTES", "deployment.environment=test,loom.site=lab")
+    monkeypatch.setenv("OTEL_BSP_SCHEDULE_DELAY", "600000")  # one batch, at shutdown
+    assert _telemetry.configure("loom-test")
+    tracer = _telemetry.TRACER
+    assert tracer.encoder is not None  # the OTLP exporter takes requests made straight from the records
+    records = some_records(tracer)
+    _telemetry.shutdown()
+
+    request, metadata = receiver.next()
+    assert metadata["x-loom-test"] == "abc" and metadata["x-tenant"] == "door team"
+    (resource_spans,) = request.resource_spans
+    resource = attributes(resource_spans.resource.attributes)
+    assert {k: resource[k] for k in ("service.name", "deployment.environment", "loom.site", "telemetry.sdk.language",
+                                     "telemetry.sdk.name", "telemetry.sdk.version")} == {
+        "service.name": "loom-test", "deployment.environment": "test", "loom.site": "lab",
+        "telemetry.sdk.language": "python", "telemetry.sdk.name": "opentelemetry", "telemetry.sdk.version": sdk_version}
+    assert resource == dict(tracer.resource.attributes)
+    (scope_spans,) = resource_spans.scope_spans
+    assert (scope_spans.scope.name, scope_spans.scope.version) == ("loom", loom.__version__)
+    got = {pb.span_id: pb for pb in scope_spans.spans}
+    assert len(got) == len(records) == 4
+    kinds = {"client": PbSpan.SPAN_KIND_CLIENT, "server": PbSpan.SPAN_KIND_SERVER, "internal": PbSpan.SPAN_KIND_INTERNAL}
+    for record in records:
+        pb = got[record.span_id.to_bytes(8, "big")]
+        assert pb.trace_id == record.trace_id.to_bytes(16, "big") and pb.name == record.name
+        assert pb.parent_span_id == (record.parent.span_id.to_bytes(8, "big") if record.parent else b"")
+        assert pb.kind == kinds[record.kind]
+        assert (pb.start_time_unix_nano, pb.end_time_unix_nano) == (record.start_ns, record.end_ns)
+        expected = {k: list(v) if isinstance(v, tuple) else v for k, v in record.attributes.items()}
+        assert attributes(pb.attributes) == expected
+        remote = record.parent is not None and record.parent.remote
+        assert pb.flags == 0x100 | (0x200 if remote else 0)  # SPAN_FLAGS_CONTEXT_HAS_IS_REMOTE, _IS_REMOTE
+        assert pb.trace_state == record.tracestate
+        assert pb.HasField("status") and not pb.links
+        if record.error is None:
+            assert (pb.status.code, pb.status.message, len(pb.events)) == (Status.STATUS_CODE_UNSET, "", 0)
+        else:
+            assert pb.status.code == Status.STATUS_CODE_ERROR and pb.status.message == f"ValueError: {record.error}"
+            (event,) = pb.events
+            assert (event.name, event.time_unix_nano) == ("exception", record.end_ns)
+            assert attributes(event.attributes) == {"exception.type": "ValueError", "exception.message": str(record.error)}
+    root = got[records[-1].span_id.to_bytes(8, "big")]
+    assert attributes(root.attributes)["loom.revision"] == 4 and not root.parent_span_id
+    assert got[records[1].span_id.to_bytes(8, "big")].trace_state == "ven=a1,other=b2"
+
+
+class Requests:
+    """An exporter that keeps the requests it is given (the seam the OTLP exporter has)."""
+
+    takes_otlp_requests = True
+
+    def __init__(self) -> None:
+        self.requests: list = []
+
+    def export(self, request) -> None:  # noqa: ANN001
+        self.requests.append(request)
+
+    def shutdown(self) -> None:
+        pass
+
+
+def test_the_request_is_what_the_sdk_made_of_the_same_spans(monkeypatch):
+    """The collector receives what it received when the SDK's ReadableSpans were built and translated."""
+    from opentelemetry.exporter.otlp.proto.common.trace_encoder import encode_spans
+
+    monkeypatch.setenv("OTEL_RESOURCE_ATTRIBUTES", "deployment.environment=test")
+    tracer = _telemetry.Tracer("loom-test", Requests(), simple=True)
+    records = some_records(tracer)
+    direct = tracer.encoder.request(records)
+    via_sdk = encode_spans([tracer._readable(r) for r in records])
+    assert direct == via_sdk and direct.SerializeToString() == via_sdk.SerializeToString()
+    assert len(tracer.exporter.requests) == len(records)  # simple: one request a span, as each ended
+    tracer.shutdown()
+
+
+def test_cached_attribute_values_encode_as_uncached_ones_do(caplog):
+    """Values equal in Python but not in OTLP (True, 1, 1.0; 0.0 and -0.0), long strings, more values than the
+    cache holds, and values the SDK cannot encode (left out with a log line, the rest kept) — twice each, so the
+    second pass is read from the cache."""
+    from opentelemetry.exporter.otlp.proto.common.trace_encoder import encode_spans
+
+    tracer = _telemetry.Tracer("loom-test", Requests(), simple=True)
+    tracer.encoder.CACHE = 8
+    values = [True, 1, 1.0, "1", 0.0, -0.0, False, 0, "", "x" * 1000, 2**70, object(), -(2**63)] + list(range(20))
+    records = []
+    for _ in range(2):
+        for k, v in enumerate(values):
+            span = tracer.start_span("s", parent=None, attributes={"v": v, f"k{k % 3}": k})
+            span.end_ns = span.start_ns + 1  # ended by hand: kept here, not exported
+            records.append(span)
+    with caplog.at_level(logging.ERROR):
+        direct = tracer.encoder.request(records)
+    assert direct == encode_spans([tracer._readable(r) for r in records])
+    pb = direct.resource_spans[0].scope_spans[0].spans
+    assert [attributes(s.attributes).get("v", "left out") for s in pb[:6]] == [True, 1, 1.0, "1", 0.0, -0.0]
+    assert [str(attributes(s.attributes)["v"]) for s in pb[4:6]] == ["0.0", "-0.0"]
+    assert attributes(pb[10].attributes) == {"k1": 10} and "Failed to encode key v" in caplog.text
+
+
+def test_a_collector_that_is_restarting_gets_the_same_request_again():
+    """The SDK exporter's retry (UNAVAILABLE, then back-off) sends the request encoded once, whole."""
+    receiver = Receiver(fail_first=1)
+    try:
+        exporter = _telemetry._otlp_exporter(endpoint=f"127.0.0.1:{receiver.port}", insecure=True)
+        tracer = _telemetry.Tracer("loom-test", exporter, env={"OTEL_BSP_SCHEDULE_DELAY": "600000"})
+        records = some_records(tracer)
+        tracer.shutdown()
+        first, _ = receiver.next()
+        again, _ = receiver.next()
+        assert first == again and {s.span_id for s in first.resource_spans[0].scope_spans[0].spans} == {
+            r.span_id.to_bytes(8, "big") for r in records}
+        assert receiver.calls.empty()
+    finally:
+        receiver.server.stop(0)
