@@ -1,0 +1,182 @@
+"""Telemetry benchmarks: the CPU it takes to export a batch of Loom's span records, every figure a ratio
+against a floor measured in the same run.
+
+    .venv/bin/python benchmarks/bench_telemetry.py                 # both cases, about 1 min
+    .venv/bin/python benchmarks/bench_telemetry.py --only export   # encoding alone, in this process
+    .venv/bin/python benchmarks/bench_telemetry.py --quick         # smoke run, seconds
+
+1. export — a batch of 512 records as a hop makes them (half the solver's ``loom.evaluate MODEL`` CLIENT spans,
+            half the hosts' ``ModelServicer/EvaluateModel`` SERVER spans under a remote parent, with their
+            attributes), turned into the bytes of one OTLP ``ExportTraceServiceRequest``:
+            old — the SDK's ``ReadableSpan`` built from each record, then the SDK's ``encode_spans``;
+            new — ``_OtlpEncoder.request`` straight from the records (warm: its attribute cache as a running
+                  process has it; cold: the cache emptied before each batch, the worst case).
+            Floor: making and ending the same 512 records (``Tracer.start_span`` + ``end``), the part a hop
+            pays on its own thread.  CPU time of this thread (``time.thread_time``), per span.
+2. send   — the same batch through the exporter to a sink process (``_otlp_sink.py``, OTLP/gRPC on loopback):
+            the SDK's ``OTLPSpanExporter`` given ReadableSpans vs Loom's subclass given the request; CPU time of
+            this process (gRPC's threads included), per span.  Floor: the bare ``Export`` call of an already
+            encoded request on the same channel.
+
+No figure is asserted; see benchmarks/README.md ("Tracing on vs off") for the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import random
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import _common as C  # noqa: E402
+from loom import _telemetry  # noqa: E402
+
+BATCH = 512
+MODELS = [f"m{k}" for k in range(10)]
+
+
+class Keep:
+    """An exporter that keeps nothing and says it takes OTLP requests (so the tracer has an encoder)."""
+
+    takes_otlp_requests = True
+
+    def export(self, batch: object) -> None:
+        pass
+
+    def shutdown(self) -> None:
+        pass
+
+
+def hop_records(tracer: _telemetry.Tracer, rng: random.Random) -> list[_telemetry.Span]:
+    """BATCH records as hops make them: a CLIENT span of the solver, the host's SERVER span beneath it."""
+    records = []
+    root = tracer.start_span("loom.propagate", parent=None)
+    for k in range(BATCH // 2):
+        model = MODELS[k % len(MODELS)]
+        client = tracer.start_span(f"loom.evaluate {model}", parent=root, kind="client", attributes={
+            "loom.model": model, "loom.iteration": 0, "loom.loop": "", "loom.cache_hit": False})
+        client.set_attribute("loom.request_bytes", rng.randrange(100, 200))
+        client.set_attribute("loom.response_bytes", rng.randrange(30, 60))
+        incoming = _telemetry.Parent(client.trace_id, client.span_id, True, True, "")
+        server = tracer.start_span("ModelServicer/EvaluateModel", parent=incoming, kind="server")
+        server.attributes.update({"rpc.system": "grpc", "rpc.service": "ModelServicer", "rpc.method": "EvaluateModel",
+                                  "loom.request_bytes": rng.randrange(100, 200), "loom.model": model})
+        server.end()
+        client.end()
+        records += [client, server]
+    return records
+
+
+def cpu_per_span(fn, clock=time.thread_time) -> float:  # noqa: ANN001
+    t0 = clock()
+    fn()
+    return (clock() - t0) / BATCH
+
+
+def report(rows: list[tuple[str, list[float]]], floor: list[float]) -> None:
+    print(f"\n{'case':<66} {'CPU µs/span':>12} {'spread':>15} {'× floor':>8}")
+    for name, values in rows:
+        ratio = [v / f for v, f in zip(values, floor)]
+        lo, hi = C.spread(values)
+        print(f"{name:<66} {C.median(values) * 1e6:>12.2f} {lo * 1e6:>7.2f}–{hi * 1e6:<7.2f} {C.median(ratio):>8.2f}")
+
+
+def bench_export(rounds: int) -> None:
+    from opentelemetry.exporter.otlp.proto.common.trace_encoder import encode_spans
+
+    tracer = _telemetry.Tracer("loom-bench", Keep(), env={"OTEL_BSP_SCHEDULE_DELAY": "600000"})
+    tracer.queue = _NoQueue()  # records made here are timed, not exported
+    rng = random.Random(10)
+    encoder = tracer.encoder
+    floor, old, warm, cold = [], [], [], []
+    hop_records(tracer, rng)  # warm the imports, the encoder's cache and the allocator
+    for _ in range(rounds):
+        made: list = []
+        floor.append(cpu_per_span(lambda: made.extend(hop_records(tracer, rng))))
+        old.append(cpu_per_span(lambda: encode_spans([tracer._readable(r) for r in made]).SerializeToString()))
+        warm.append(cpu_per_span(lambda: encoder.request(made).SerializeToString()))
+        encoder._cache.clear()
+        cold.append(cpu_per_span(lambda: encoder.request(made).SerializeToString()))
+    print(f"\nexport: a batch of {BATCH} hop records to OTLP bytes, {rounds} rounds, CPU of this thread")
+    report([("floor: make and end the records (start_span + end)", floor),
+            ("old: ReadableSpan + the SDK's encode_spans + SerializeToString", old),
+            ("new: _OtlpEncoder.request + SerializeToString (warm cache)", warm),
+            ("new: the same, attribute cache emptied before the batch (cold)", cold)], floor)
+    ratios = [o / w for o, w in zip(old, warm)]
+    print(f"old / new (warm): median {C.median(ratios):.2f}× (spread {min(ratios):.2f}–{max(ratios):.2f}×)")
+    tracer.shutdown()
+
+
+class _NoQueue(list):
+    """A tracer queue that drops what is appended (the benchmark times the encoding, not the thread)."""
+
+    def append(self, span: object) -> None:
+        pass
+
+    def popleft(self) -> object:
+        raise IndexError
+
+
+def bench_send(rounds: int) -> None:
+    from opentelemetry.exporter.otlp.proto.grpc.trace_exporter import OTLPSpanExporter
+
+    children = C.Children()
+    try:
+        port_file = children.port_file("otlp-sink")
+        proc, log = children.spawn([sys.executable, str(C.HERE / "_otlp_sink.py"), str(port_file)], "otlp-sink")
+        deadline = time.monotonic() + 60
+        while not port_file.exists() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        endpoint = f"127.0.0.1:{port_file.read_text().strip()}"
+        sdk = OTLPSpanExporter(endpoint=endpoint, insecure=True)
+        loom_exporter = _telemetry._otlp_exporter(endpoint=endpoint, insecure=True)
+        tracer = _telemetry.Tracer("loom-bench", loom_exporter, env={"OTEL_BSP_SCHEDULE_DELAY": "600000"})
+        tracer.queue = _NoQueue()
+        rng = random.Random(11)
+        encoder = tracer.encoder
+        made = hop_records(tracer, rng)
+        ready = encoder.request(made)
+        sdk.export([tracer._readable(r) for r in made])  # connect both channels before timing
+        loom_exporter.export(ready)
+        floor, old, new = [], [], []
+        clock = time.process_time
+        for _ in range(rounds):
+            made = hop_records(tracer, rng)
+            ready = encoder.request(made)
+            floor.append(cpu_per_span(lambda: loom_exporter._client.Export(ready, timeout=10), clock))
+            old.append(cpu_per_span(lambda: sdk.export([tracer._readable(r) for r in made]), clock))
+            new.append(cpu_per_span(lambda: loom_exporter.export(encoder.request(made)), clock))
+        print(f"\nsend: a batch of {BATCH} hop records exported to a sink process, {rounds} rounds, CPU of this process")
+        report([("floor: Export of the encoded request on the exporter's channel", floor),
+                ("old: OTLPSpanExporter.export(ReadableSpans built from the records)", old),
+                ("new: Loom's OTLPSpanExporter.export(_OtlpEncoder.request(records))", new)], floor)
+        ratios = [o / n for o, n in zip(old, new)]
+        print(f"old / new: median {C.median(ratios):.2f}× (spread {min(ratios):.2f}–{max(ratios):.2f}×)")
+        sdk.shutdown()
+        tracer.shutdown()
+    finally:
+        children.stop()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="a few rounds: a smoke run")
+    parser.add_argument("--only", choices=["export", "send"], action="append", help="run only these (repeatable)")
+    args = parser.parse_args(argv)
+    which = args.only or ["export", "send"]
+    print(f"bench_telemetry {'--quick ' if args.quick else ''}on {platform.node()}, "
+          f"Python {platform.python_version()}, {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC", flush=True)
+    if "export" in which:
+        bench_export(5 if args.quick else 60)
+    if "send" in which:
+        bench_send(5 if args.quick else 40)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
