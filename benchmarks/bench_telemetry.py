@@ -1,7 +1,7 @@
 """Telemetry benchmarks: the CPU it takes to export a batch of Loom's span records, every figure a ratio
 against a floor measured in the same run.
 
-    .venv/bin/python benchmarks/bench_telemetry.py                 # both cases, about 1 min
+    .venv/bin/python benchmarks/bench_telemetry.py                 # both cases, about 15 s
     .venv/bin/python benchmarks/bench_telemetry.py --only export   # encoding alone, in this process
     .venv/bin/python benchmarks/bench_telemetry.py --quick         # smoke run, seconds
 

@@ -19,7 +19,7 @@ exported afterwards, on a thread of its own, in batches.  To OTLP a batch is enc
 into opentelemetry-proto's ``ExportTraceServiceRequest`` (:class:`_OtlpEncoder`), which the SDK's own OTLP
 exporter sends (:func:`_otlp_exporter`: its ``_translate_data`` step is the only part replaced; its channel,
 TLS, headers, timeout, compression and retries are the SDK's).  Building the SDK's ``ReadableSpan`` and
-translating those cost about nine times as much CPU (``benchmarks/bench_telemetry.py``); other exporters
+translating those took about eight times as much CPU (``benchmarks/bench_telemetry.py``); other exporters
 (console, the tests' in-memory one) still get ``ReadableSpan``.  What reaches the collector is the same: the
 same ids, parents, kinds, times, attributes, status and exception events, the resource with
 ``service.name``, the scope ``loom``.
