@@ -8,7 +8,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 BENCHMARKS = ["bench_form.py", "bench_solver.py", "bench_door.py", "bench_evolution.py", "bench_journal.py",
-              "bench_fmu.py", "bench_glb.py", "bench_web.py"]
+              "bench_fmu.py", "bench_glb.py", "bench_web.py", "bench_telemetry.py"]
 
 
 def main() -> int:
