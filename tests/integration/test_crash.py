@@ -58,6 +58,7 @@ def test_a_model_killed_during_a_propagation_fails_it_by_name_and_commits_nothin
 def test_the_solver_killed_mid_stream_restarts_with_every_acknowledged_revision(up):
     run = up(EXAMPLES / "pump" / "project.yaml")
     acked: list[tuple[int, float]] = []
+    unacked: list[float] = []  # sent, no answer: a kill or a deadline cut the reply, perhaps after the commit
     stop = threading.Event()
 
     def stream() -> None:
@@ -67,6 +68,7 @@ def test_the_solver_killed_mid_stream_restarts_with_every_acknowledged_revision(
             try:
                 acked.append((run.client.propagate({"pump.shutoff_head": value}).revision, value))
             except LoomError:
+                unacked.append(value)
                 time.sleep(0.05)  # the solver is down: keep trying, as a client would
 
     worker = threading.Thread(target=stream)
@@ -87,8 +89,13 @@ def test_the_solver_killed_mid_stream_restarts_with_every_acknowledged_revision(
     for revision, value in acked:
         assert log[revision].change_set == {"pump.shutoff_head": value}
         assert run.client.get(["pump.shutoff_head"], revision=revision)["pump.shutoff_head"] == value
+    # The head is the last acknowledged value, or one sent after it whose answer was lost (committed before
+    # the reply could leave): then it is a whole revision of its own, after every acknowledged one.
     head_values = run.client.get()
-    assert head_values["pump.shutoff_head"] == acked[-1][1]
+    head = head_values["pump.shutoff_head"]
+    assert head == acked[-1][1] or head in [v for v in unacked if v > acked[-1][1]], (head, acked[-1], unacked)
+    if head != acked[-1][1]:
+        assert max(log) > acked[-1][0] and log[max(log)].change_set == {"pump.shutoff_head": head}
 
 
 def test_a_host_back_on_its_port_is_reached_by_the_very_next_call(tmp_path):
