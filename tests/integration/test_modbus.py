@@ -61,12 +61,13 @@ class Process:
             for line in pipe:
                 sink.append(line.rstrip("\n"))
 
-    def wait_for(self, pattern: str, timeout: float = 20.0, start: int = 0) -> re.Match[str]:
+    def wait_for(self, pattern: str, timeout: float = 20.0, start: int = 0, count: int = 1) -> re.Match[str]:
+        """The ``count``-th line from ``start`` on that matches ``pattern``, once the process has printed it."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            for line in self.lines[start:]:
-                if m := re.search(pattern, line):
-                    return m
+            found = [m for line in self.lines[start:] if (m := re.search(pattern, line))]
+            if len(found) >= count:
+                return found[count - 1]
             if self.proc.poll() is not None and not any(re.search(pattern, x) for x in self.lines[start:]):
                 time.sleep(0.1)
                 raise AssertionError(f"exited {self.proc.returncode} before {pattern!r}:\n" + self.output)
@@ -406,12 +407,14 @@ def test_idle_connections_time_out_and_their_number_is_bounded(up, tmp_path: Pat
         # an idle connection is closed after idle_timeout; one that stops in the middle of a frame too
         for raw in held:
             raw.close()
+        mark = len(server.lines)
         idle, partial = Raw(port), Raw(port)
         partial.send(b"\x00\x01\x00")
         started = time.monotonic()
         assert idle.closed() and partial.closed()
         assert time.monotonic() - started >= 0.9
-        assert len(re.findall(r"no complete frame in 1 s \(server\.idle_timeout\)", server.output)) >= 2
+        # the bridge logs each closing; its log reaches this test after the socket's close does
+        server.wait_for(r"no complete frame in 1 s \(server\.idle_timeout\)", start=mark, count=2)
         idle.close()
         partial.close()
         # a connection that keeps asking is not idle
