@@ -62,7 +62,10 @@ class Process:
                 sink.append(line.rstrip("\n"))
 
     def wait_for(self, pattern: str, timeout: float = 20.0, start: int = 0, count: int = 1) -> re.Match[str]:
-        """The ``count``-th line from ``start`` on that matches ``pattern``, once the process has printed it."""
+        """The ``count``-th line from ``start`` on that matches ``pattern``, once the process has printed it.
+
+        Check a log line this way, never by reading ``output`` at once: a line the bridge logs before it
+        answers can reach this reader's thread after the answer has reached the test."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             found = [m for line in self.lines[start:] if (m := re.search(pattern, line))]
@@ -170,8 +173,8 @@ def test_server_serves_outputs_and_applies_writes_through_the_solver(up) -> None
             assert response.isError(), i
             assert response.exception_code == code, (i, response)
         assert snapshot(run) == before
-        assert "pump.shutoff_head: -1 m is below the minimum 0 m (ILLEGAL DATA VALUE)" in server.output
-        assert "pipe.resistance: 127.0.0.1 may not write holding registers 5–6 of unit 1" in server.output
+        server.wait_for(re.escape("pump.shutoff_head: -1 m is below the minimum 0 m (ILLEGAL DATA VALUE)"))
+        server.wait_for(re.escape("pipe.resistance: 127.0.0.1 may not write holding registers 5–6 of unit 1"))
 
 
 def test_a_float32_is_applied_only_when_both_halves_arrive(up) -> None:
@@ -203,7 +206,7 @@ def test_a_float32_is_applied_only_when_both_halves_arrive(up) -> None:
         time.sleep(0.7)
         assert not c.write_register(0, f32(31.0)[0], device_id=1).isError()  # the low half expired too
         assert snapshot(run) == before
-        assert "pump.shutoff_head: dropped the half written" in server.output
+        server.wait_for(re.escape("pump.shutoff_head: dropped the half written"))
 
         # a pair whose value is out of bounds is refused on its second half, and nothing changes
         high, low = f32(-2.0)
@@ -225,7 +228,7 @@ def test_a_refused_pair_leaves_no_half_behind(up) -> None:
         # at once, a lone low half: with the high half still staged, 0x8000_0000 would commit -0.0
         assert not c.write_register(2, 0x0000, device_id=1).isError()
         assert snapshot(run) == before
-        assert "pump.curve: dropped the half staged by 127.0.0.1, with the write refused" in server.output
+        server.wait_for(re.escape("pump.curve: dropped the half staged by 127.0.0.1, with the write refused"))
         # the lone half is staged in its turn: a high half completes it (0x3800_0000 is 2**-15)
         assert not c.write_register(3, 0x3800, device_id=1).isError()
         assert run.client.head() == before[0] + 1
@@ -335,8 +338,8 @@ def test_requests_outside_modbus_limits_get_the_exceptions_the_specification_giv
         assert raw._read(12) == struct.pack(">HHHB", 100, 0, 6, 1) + struct.pack(">BHH", 16, 0, 2)
         assert raw._read(13) == struct.pack(">HHHB", 200, 0, 7, 1) + bytes((3, 4)) + struct.pack(">HH", *f32(41.5))
         raw.close()
-        assert "refused a write from 127.0.0.1:" in server.output
-        assert "function 16: quantity 124 is outside 1–123 (ILLEGAL DATA VALUE)" in server.output
+        server.wait_for(re.escape("refused a write from 127.0.0.1:"))
+        server.wait_for(re.escape("function 16: quantity 124 is outside 1–123 (ILLEGAL DATA VALUE)"))
         assert "function 3: quantity 126" not in server.output  # refused reads are logged only with -v
 
 
@@ -388,7 +391,7 @@ def limits_map(tmp_path: Path, server_settings: str) -> Path:
 def test_idle_connections_time_out_and_their_number_is_bounded(up, tmp_path: Path) -> None:
     run = up(PUMP)
     with serving(run, limits_map(tmp_path, "idle_timeout: 1 s, max_connections: 3")) as (port, server):
-        assert "up to 3 connections, idle ones closed after 1 s" in server.output
+        server.wait_for(re.escape("up to 3 connections, idle ones closed after 1 s"))
         held = [Raw(port) for _ in range(3)]
         for raw in held:
             assert raw.ask(read_pdu(4, 0, 2))[:2] == b"\x04\x04"
