@@ -250,10 +250,11 @@ def pane_properties(lay: Layout) -> PaneProperties:
     z = (starts[:, None] + heights[:, None] * (t[None, :] + 1.0) / 2.0).ravel()
     dz = (heights[:, None] * wt[None, :] / 2.0).ravel()
 
-    length, moment = _section(a, b, z)
+    start, end = _section(a, b, z)
+    length, moment = _measure(start, end)
     if band:
         inside = (z > z_band[0]) & (z < z_band[1])
-        clipped_l, clipped_m = _section(a, b, z, clip=(x_f, x_r))
+        clipped_l, clipped_m = _measure(np.clip(start, x_f, x_r), np.clip(end, x_f, x_r))
         length = length + inside * ((x_r - x_f) - clipped_l)
         moment = moment + inside * ((x_r ** 2 - x_f ** 2) / 2.0 - clipped_m)
     u = z - lay.z_axis
@@ -266,10 +267,9 @@ def pane_properties(lay: Layout) -> PaneProperties:
     return PaneProperties(volume, centroid)
 
 
-def _section(a: np.ndarray, b: np.ndarray, z: np.ndarray,
-             clip: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Length and first moment in x of the polygon's section at each height ``z`` (even–odd rule),
-    of the part within ``clip`` = (x_min, x_max) when given."""
+def _section(a: np.ndarray, b: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The polygon's section at each height ``z`` (even–odd rule), as the starts and ends of its intervals,
+    one row a height."""
     z1, z2 = a[:, 1], b[:, 1]
     with np.errstate(divide="ignore", invalid="ignore"):
         f = (z[:, None] - z1[None, :]) / (z2 - z1)[None, :]
@@ -282,9 +282,11 @@ def _section(a: np.ndarray, b: np.ndarray, z: np.ndarray,
     if x.shape[1] % 2:
         x = np.hstack([x, np.full((len(x), 1), far)])
     x = np.sort(x, axis=1)
-    start, end = x[:, 0::2], x[:, 1::2]
-    if clip is not None:
-        start, end = np.clip(start, *clip), np.clip(end, *clip)
+    return x[:, 0::2], x[:, 1::2]
+
+
+def _measure(start: np.ndarray, end: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Length and first moment in x of each row's intervals."""
     return (end - start).sum(axis=1), ((end ** 2 - start ** 2) / 2.0).sum(axis=1)
 
 
