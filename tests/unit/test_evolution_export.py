@@ -23,6 +23,7 @@ from loom.models.form import DoorForm, read_step_surface
 from loom.models.form._export import step_bytes
 from loom.services.evolution import EvolutionServicer, SqliteSessionStore
 from loom.v1 import parameter_pb2
+from tests.unit.evolution_fakes import Aborted, Context
 
 SPEC = """
 name: t
@@ -60,18 +61,6 @@ class FakeNetwork:
     def commit(self, changes: Mapping[str, Any], *, author: str, message: str) -> int:
         self.commits.append(changes)
         return 4
-
-
-class Aborted(Exception):
-    pass
-
-
-class Context:
-    def peer(self) -> str:
-        return "ipv4:127.0.0.1:1"
-
-    def abort_with_status(self, status: grpc.Status) -> None:
-        raise Aborted(status)
 
 
 @pytest.fixture

@@ -22,6 +22,7 @@ from loom.models.evolution import DryRun, Generation, Workbench
 from loom.services.evolution import EvolutionServicer, SqliteSessionStore
 from loom.services import _pages
 from loom.services.evolution._servicer import next_token, page
+from tests.unit.evolution_fakes import Aborted, Context
 
 GLB = "model/gltf-binary"
 SPEC = """
@@ -60,20 +61,6 @@ class FakeNetwork:
     def commit(self, changes: Mapping[str, Any], *, author: str, message: str) -> int:
         self.commits.append(dict(changes))
         return self.revision  # nothing changed: the head, here revision 0
-
-
-class Aborted(Exception):
-    pass
-
-
-class Context:
-    """What the servicer uses of a grpc.ServicerContext."""
-
-    def peer(self) -> str:
-        return "ipv4:127.0.0.1:1"
-
-    def abort_with_status(self, status: grpc.Status) -> None:
-        raise Aborted(status)
 
 
 @pytest.fixture
