@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+import traceback
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -140,7 +141,8 @@ class GrpcModelClient(ModelClient):
         self._channel = self._connect()
         self._stub = model_pb2_grpc.ModelServiceStub(self._channel)
         self._interface: Interface | None = None
-        self._watchers: list[grpc.Channel] = []
+        #: Channels watching the host for reconnection: each with its subscription and reconnection under way.
+        self._watchers: list[tuple[grpc.Channel, list[grpc.Future]]] = []
         #: Channels replaced by fresh ones, kept open until replaced once more: calls may still run on them.
         self._retired: list[grpc.Channel] = []
         self._renew_lock = threading.Lock()
@@ -206,16 +208,21 @@ class GrpcModelClient(ModelClient):
         calls' channel is left alone, so its reconnection backoff never delays a call
         to a host that is back.
         """
+        _quiet_closed_channel_polls()
         watcher = self._connect()
-        self._watchers.append(watcher)
         ready = {"once": False, "lost": False}
         lost_states = (grpc.ChannelConnectivity.IDLE, grpc.ChannelConnectivity.TRANSIENT_FAILURE)
+        waiting: list[grpc.Future] = []  # the reconnection under way, cancelled by close()
 
         def reconnect() -> None:
+            future = grpc.channel_ready_future(watcher)
+            waiting.append(future)
             try:
-                grpc.channel_ready_future(watcher).result()
+                future.result()
             except (grpc.FutureCancelledError, ValueError):  # the channel was closed
                 pass
+            finally:
+                waiting.remove(future)
 
         def on_state(state: grpc.ChannelConnectivity) -> None:
             if state is grpc.ChannelConnectivity.READY:
@@ -229,6 +236,7 @@ class GrpcModelClient(ModelClient):
                 threading.Thread(target=reconnect, name=f"loom-reconnect-{self.name}", daemon=True).start()
 
         watcher.subscribe(on_state, try_to_connect=True)
+        self._watchers.append((watcher, waiting))
 
     def evaluate(self, inputs, *, timeout=None, outputs=()):  # noqa: ANN001
         interface = self.describe()
@@ -237,9 +245,37 @@ class GrpcModelClient(ModelClient):
         return codec.decode_values(self._call("EvaluateModel", request, timeout).outputs)
 
     def close(self) -> None:
-        for watcher in [*self._watchers, *self._retired]:
+        """Close every channel, and end the reconnections under way."""
+        for watcher, waiting in self._watchers:
+            for future in list(waiting):  # its thread waits no more
+                future.cancel()
             watcher.close()
+        for old in self._retired:
+            old.close()
         self._channel.close()
+
+
+def _quiet_closed_channel_polls() -> None:
+    """Keep gRPC's connectivity-polling thread from printing a traceback when a watched channel is closed.
+
+    The thread checks the channel's state once more after a subscription asked it
+    to connect, and a channel closed in between raises ``ValueError: Cannot invoke
+    RPC: Channel closed!`` there (grpc/grpc#18995): a thread of gRPC's own, whose
+    subscription ended with the close, so there is nothing to handle.  Installed
+    once; every other uncaught thread exception goes to the hook there was before.
+    """
+    previous = threading.excepthook
+    if getattr(previous, "loom_quiet_polls", False):
+        return
+
+    def hook(args: threading.ExceptHookArgs) -> None:
+        if args.exc_type is ValueError and "Channel closed" in str(args.exc_value) and any(
+                frame.f_code.co_name == "_poll_connectivity" for frame, _ in traceback.walk_tb(args.exc_traceback)):
+            return
+        previous(args)
+
+    hook.loom_quiet_polls = True  # type: ignore[attr-defined]
+    threading.excepthook = hook
 
 
 class ReplicatedModelClient(ModelClient):

@@ -28,11 +28,13 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import faulthandler
 import ipaddress
 import json
 import logging
 import os
 import signal
+import sys
 import threading
 from collections.abc import Callable, Sequence
 from concurrent import futures
@@ -57,6 +59,10 @@ from ._auth import AsyncGuard, Authorize, Guard
 DEFAULT_GRACE = 5.0
 #: Worker threads of a server.
 DEFAULT_WORKERS = 16
+#: Seconds after the grace period by which a stopping server has exited: past it, every thread's stack is
+#: written to the log and the process exits (code 1).  A thread Python cannot interrupt (a model's evaluation
+#: still running, a call into a library that hangs) would otherwise keep the process alive at exit.
+STOP_MARGIN = 10.0
 
 log = logging.getLogger("loom.server")
 
@@ -410,13 +416,20 @@ def serve_until_signalled(
 ) -> None:
     """Start the server, announce its ports, and block until SIGTERM or SIGINT, then stop gracefully.
 
-    SIGHUP reads the certificates again.  The port file is written last, so that
-    whoever waits for it finds the health and token port files already there.
+    A stop cannot hang: :data:`STOP_MARGIN` seconds after the grace period, the
+    process writes every thread's stack to stderr (its log) and exits.  SIGUSR1
+    writes the stacks at any time, without stopping.  SIGHUP reads the
+    certificates again.  The port file is written last, so that whoever waits
+    for it finds the health and token port files already there.
     """
     stopped = threading.Event()
 
     def _stop(signum, _frame) -> None:  # noqa: ANN001
-        log.info("received %s, stopping within %.1f s", signal.Signals(signum).name, grace)
+        if stopped.is_set():
+            return
+        log.info("received %s, stopping within %.1f s (exiting at %.1f s whatever still runs)",
+                 signal.Signals(signum).name, grace, grace + STOP_MARGIN)
+        faulthandler.dump_traceback_later(grace + STOP_MARGIN, exit=True, file=sys.stderr)
         stopped.set()
 
     def _reload(_signum, _frame) -> None:  # noqa: ANN001
@@ -426,6 +439,7 @@ def serve_until_signalled(
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     signal.signal(signal.SIGHUP, _reload)
+    faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True)
     port = served.port
     served.start()
     if port_file:

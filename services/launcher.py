@@ -269,16 +269,18 @@ def stop_leftovers(run_dir: Path, found: Sequence[Leftover], timeout: float = GR
     """SIGTERM every leftover, wait up to ``timeout`` for all, SIGKILL the rest; the ones that would not die at all.
 
     Each is checked again before every signal (its pid may have been reused once
-    it exited).  The pid files of the ones gone are removed.
+    it exited).  SIGCONT follows the SIGTERM, so that a stopped process (``kill
+    -STOP``, a debugger) acts on it.  The pid files of the ones gone are removed.
     """
     def still(item: Leftover) -> bool:
         return supervisor.is_service(item.pid, "--port-file", run_dir / "ports" / f"{item.name}.port")
 
-    for signum, wait in ((signal.SIGTERM, timeout), (signal.SIGKILL, timeout)):
+    for signums, wait in (((signal.SIGTERM, signal.SIGCONT), timeout), ((signal.SIGKILL,), timeout)):
         for item in found:
             if still(item):
                 try:
-                    os.kill(item.pid, signum)
+                    for signum in signums:
+                        os.kill(item.pid, signum)
                 except ProcessLookupError:
                     pass
         deadline = time.monotonic() + wait

@@ -193,9 +193,14 @@ def stop_processes(procs: Sequence[subprocess.Popen], timeout: float = STOP_TIME
 
 
 def terminate(pid: int, timeout: float = STOP_TIMEOUT, *, done=lambda: False) -> None:  # noqa: ANN001
-    """SIGTERM a process that is not our child, and wait until it is gone (or ``done()``); SIGKILL its group late."""
+    """SIGTERM a process that is not our child, and wait until it is gone (or ``done()``); SIGKILL its group late.
+
+    SIGCONT follows the SIGTERM, so that a process someone stopped (a debugger,
+    ``kill -STOP``) acts on it instead of sleeping through the grace period.
+    """
     try:
         os.kill(pid, signal.SIGTERM)
+        os.kill(pid, signal.SIGCONT)
     except ProcessLookupError:
         return
     deadline = time.monotonic() + timeout

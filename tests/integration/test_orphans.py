@@ -19,7 +19,8 @@ import pytest
 from loom import LoomError
 from loom.events import ModelStarted
 from loom.journal import Journal, JournalLocked, holder
-from loom.services import launcher, supervisor
+from loom.client import GrpcModelClient
+from loom.services import _server, launcher, supervisor
 
 from .conftest import EXAMPLES, HERE, PROJECTS, Running, loom
 
@@ -46,6 +47,29 @@ def _wait(what: str, done: Callable[[], bool], timeout: float = 60.0) -> None:
         time.sleep(0.05)
 
 
+def _state(pid: int) -> str:
+    """The kernel's view of ``pid``: its state and parent, for a message."""
+    try:
+        lines = Path(f"/proc/{pid}/status").read_text().splitlines()
+    except OSError:
+        return "gone"
+    return ", ".join(line.replace("\t", " ") for line in lines if line.startswith(("State:", "PPid:")))
+
+
+def _wait_gone(run: Running, name: str, pid: int, timeout: float = 30.0) -> None:
+    """``name`` (pid ``pid``) exits within ``timeout`` s; if not, the failure shows its state, stacks and log."""
+    try:
+        _wait(f"{name} (pid {pid}) after its launcher died", lambda: _gone(pid), timeout=timeout)
+    except AssertionError as exc:
+        log = run.run_dir / "logs" / f"{name}.log"
+        os.kill(pid, signal.SIGUSR1)  # a Loom server writes every thread's stack to its log
+        try:
+            _wait("its stacks", lambda: "most recent call first" in log.read_text(errors="replace"), timeout=10)
+        except AssertionError:
+            pass
+        raise AssertionError(f"{exc}\n{_state(pid)}\n--- {log}\n{log.read_text(errors='replace')[-6000:]}") from None
+
+
 def _run_file(run: Running) -> dict:
     return json.loads((run.run_dir / "up.json").read_text())
 
@@ -69,7 +93,9 @@ def test_a_killed_launcher_takes_its_children_along_and_the_next_up_is_the_journ
     first.client.close()
     _kill_launcher(first)
     for name, pid in children.items():  # the kernel's parent-death signal stops each
-        _wait(f"{name} (pid {pid}) after its launcher died", lambda pid=pid: _gone(pid), timeout=30)
+        _wait_gone(first, name, pid)
+    for name in children:  # each stopped cleanly, the solver too while its models went away under it
+        assert "Traceback" not in (first.run_dir / "logs" / f"{name}.log").read_text()
 
     status = json.loads(first.loom("status", "--json").stdout)
     assert status["running"] is False and status["leftovers"] == []
@@ -115,7 +141,8 @@ def test_up_refuses_a_journal_another_solver_writes_naming_it(up, tmp_path: Path
 
 
 def test_what_outlives_its_launcher_is_shown_by_status_refused_by_up_and_stopped_by_down(up):
-    """A model stuck in an evaluation does not stop on SIGTERM: it outlives the launcher's death."""
+    """A model stopped mid-evaluation (``kill -STOP``, a debugger) does not act on the SIGTERM its launcher's
+    death sends: it outlives the launcher.  ``loom down`` sends SIGCONT after its SIGTERM."""
     run = up(PROJECTS / "concurrent.yaml")
     started = threading.Event()
     failed: list[BaseException] = []
@@ -133,9 +160,10 @@ def test_what_outlives_its_launcher_is_shown_by_status_refused_by_up_and_stopped
     assert started.wait(30)
     children = _children(run)
     stuck = children.pop("c")
+    os.kill(stuck, signal.SIGSTOP)
     _kill_launcher(run)
     for name, pid in children.items():
-        _wait(f"{name} (pid {pid}) after its launcher died", lambda pid=pid: _gone(pid), timeout=30)
+        _wait_gone(run, name, pid)
     worker.join(60)
     assert failed  # the solver went away under it
     assert not _gone(stuck)
@@ -234,3 +262,45 @@ def test_a_second_server_on_a_port_already_bound_fails_to_start_naming_the_addre
         assert first.proc.poll() is None  # the first serves on
     finally:
         first.stop()
+
+
+def test_a_server_whose_stop_hangs_exits_after_grace_and_margin_writing_every_threads_stack(tmp_path: Path):
+    """An evaluation that never returns would keep its host alive at exit (Python joins its worker threads):
+    the host exits STOP_MARGIN s after its grace period, and writes where each thread was to its log."""
+    grace = 1.0
+    host = supervisor.start("stuck", [sys.executable, "-m", "loom.services.model_host", "--model", "testmodels:Stuck",
+                                      "--name", "stuck", "--grace", f"{grace:g}"],
+                            port_file=tmp_path / "stuck.port", log=tmp_path / "stuck.log",
+                            env={**os.environ, "PYTHONPATH": str(HERE)})
+    client = GrpcModelClient(f"127.0.0.1:{host.wait_serving(60)}", name="stuck")
+    failed: list[LoomError] = []
+
+    def evaluate() -> None:
+        try:
+            client.evaluate({"x": 1.0})
+        except LoomError as exc:
+            failed.append(exc)
+
+    worker = threading.Thread(target=evaluate)
+    worker.start()
+    try:
+        _wait("the evaluation", lambda: "stuck: evaluating" in host.log.read_text())
+        os.kill(host.pid, signal.SIGUSR1)  # the stacks, without stopping
+        _wait("the stacks", lambda: "most recent call first" in host.log.read_text())
+        assert host.proc.poll() is None and " in stuck\n" in host.log.read_text()
+
+        host.proc.send_signal(signal.SIGTERM)
+        assert host.proc.wait(timeout=grace + _server.STOP_MARGIN + 60) == 1
+    finally:
+        if host.proc.poll() is None:
+            host.proc.kill()
+        client.close()
+    worker.join(60)
+    assert failed and not worker.is_alive()
+    log = host.log.read_text()
+    said = log.index(f"received SIGTERM, stopping within {grace:.1f} s "
+                     f"(exiting at {grace + _server.STOP_MARGIN:.1f} s whatever still runs)")
+    timeout = int(grace + _server.STOP_MARGIN)
+    dump = log.index(f"Timeout (0:{timeout // 60:02d}:{timeout % 60:02d})!", said)
+    assert "loom.server INFO stopped" in log[said:dump]  # the server stopped in its grace; the exit hung
+    assert " in stuck\n" in log[dump:]  # on the evaluation's thread, which the dump names

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from pathlib import Path
 
@@ -30,11 +31,19 @@ def echo(x: float = 1.0) -> float:
     return x
 
 
+def stuck(x: float = 1.0) -> float:
+    """Never returns: an evaluation no SIGTERM can interrupt (its host's stop must not hang on it)."""
+    print("stuck: evaluating, and never returning", flush=True)
+    threading.Event().wait()
+    return x
+
+
 Slow = (func_model(slow, name="Slow").input("x", unit="m").input("seconds", unit="s", minimum=0)
         .output("y", unit="m").build())
 Fragile = func_model(fragile, name="Fragile").input("x", unit="m").output("y", unit="m").build()
 Grow = func_model(grow, name="Grow").input("x").input("gain").output("y").build()
 Echo = func_model(echo, name="Echo").input("x").output("y").build()
+Stuck = func_model(stuck, name="Stuck").input("x").output("y").build()
 
 
 def whoami(x: float = 0.0, seconds: float = 0.0) -> tuple[float, float]:
