@@ -1,7 +1,7 @@
 """Telemetry benchmarks: the CPU it takes to export a batch of Loom's span records, every figure a ratio
 against a floor measured in the same run.
 
-    .venv/bin/python benchmarks/bench_telemetry.py                 # both cases, about 15 s
+    .venv/bin/python benchmarks/bench_telemetry.py                 # all three cases, about 40 s
     .venv/bin/python benchmarks/bench_telemetry.py --only export   # encoding alone, in this process
     .venv/bin/python benchmarks/bench_telemetry.py --quick         # smoke run, seconds
 
@@ -17,6 +17,12 @@ against a floor measured in the same run.
             the SDK's ``OTLPSpanExporter`` given ReadableSpans vs Loom's subclass given the request; CPU time of
             this process (gRPC's threads included), per span.  Floor: the bare ``Export`` call of an already
             encoded request on the same channel.
+
+3. header — what carrying the trace context costs gRPC itself: a bare unary round trip to an echo process
+            (``_common.py echo``, 32 bytes each way) with no metadata (the floor), with one ``traceparent``
+            header of the same value every call, and with a fresh one every call (what tracing sends: a new
+            span id each hop, so HPACK cannot index it).  Wall time per call, the three cases alternated in
+            every round.
 
 No figure is asserted; see benchmarks/README.md ("Tracing on vs off") for the figures.
 """
@@ -163,18 +169,61 @@ def bench_send(rounds: int) -> None:
         children.stop()
 
 
+def bench_header(rounds: int, calls: int = 400) -> None:
+    import grpc
+
+    children = C.Children()
+    try:
+        (port,) = children.echo(1)
+        with grpc.insecure_channel(f"127.0.0.1:{port}") as channel:
+            ping = channel.unary_unary(C.ECHO_METHOD)
+            payload = b"\x00" * 32
+            rng = random.Random(12)
+            fixed = (("traceparent", f"00-{rng.getrandbits(128):032x}-{rng.getrandbits(64):016x}-01"),)
+
+            def fresh() -> tuple[tuple[str, str], ...]:
+                return (("traceparent", f"00-{rng.getrandbits(128):032x}-{rng.getrandbits(64):016x}-01"),)
+
+            cases = {
+                "floor: no metadata": lambda: ping(payload, timeout=10),
+                "one traceparent, the same every call": lambda: ping(payload, timeout=10, metadata=fixed),
+                "one traceparent, fresh every call (as traced)": lambda: ping(payload, timeout=10, metadata=fresh()),
+            }
+            for fn in cases.values():  # connect, and warm each path
+                C.time_calls(fn, 50)
+            per: dict[str, list[float]] = {name: [] for name in cases}
+            names = list(cases)
+            for r in range(rounds):
+                for name in names[r % 3:] + names[:r % 3]:  # each case first in a third of the rounds
+                    per[name].append(C.median(C.time_calls(cases[name], calls)))
+        floor = per[names[0]]
+        print(f"\nheader: a bare unary round trip to an echo process, {rounds} rounds of {calls} calls a case, "
+              f"median of each round")
+        print(f"{'case':<52} {'per call':>10} {'spread':>17} {'× floor':>8} {'+ µs':>7}")
+        for name, values in per.items():
+            ratio = [v / f for v, f in zip(values, floor)]
+            extra = [(v - f) * 1e6 for v, f in zip(values, floor)]
+            print(f"{name:<52} {C.fmt_ms(C.median(values)):>10} {C.fmt_spread(values):>14} ms "
+                  f"{C.median(ratio):>8.3f} {C.median(extra):>7.1f}")
+    finally:
+        children.stop()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="a few rounds: a smoke run")
-    parser.add_argument("--only", choices=["export", "send"], action="append", help="run only these (repeatable)")
+    parser.add_argument("--only", choices=["export", "send", "header"], action="append",
+                        help="run only these (repeatable)")
     args = parser.parse_args(argv)
-    which = args.only or ["export", "send"]
+    which = args.only or ["export", "send", "header"]
     print(f"bench_telemetry {'--quick ' if args.quick else ''}on {platform.node()}, "
           f"Python {platform.python_version()}, {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC", flush=True)
     if "export" in which:
         bench_export(5 if args.quick else 60)
     if "send" in which:
         bench_send(5 if args.quick else 40)
+    if "header" in which:
+        bench_header(3 if args.quick else 30, 100 if args.quick else 400)
     return 0
 
 

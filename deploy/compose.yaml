@@ -1,7 +1,8 @@
 # The door project (deploy/door.yaml) as containers of the one Loom image: `podman-compose up -d` here.
-# Before: deploy/build-image.sh (the image), deploy/certs.sh (the certificates, mounted as secrets). Then from
-# the host, with a token of deploy/door.yaml's security folder (`loom token create ci --role admin --project
-# deploy/door.yaml`, then deploy/certs.sh again so that the solver can read it, before `up`):
+# Before: deploy/build-image.sh (the image), deploy/certs.sh (the certificates, mounted as secrets, and the token
+# store's folder secrets/tokens/, mounted as it is: a token created or revoked while the stack runs counts at
+# once). Then from the host, with a token of deploy/door.yaml's security folder (`loom token create ci --role
+# admin --project deploy/door.yaml`):
 #   LOOM_SOLVER=127.0.0.1:50052 LOOM_TLS_CA=deploy/secrets/ca.crt LOOM_TOKEN=... loom run scenarios/b_pillar.yaml
 # Ports on loopback: the solver's token port (LOOM_SOLVER_PORT, 50052), its mutual-TLS port for certificate
 # holders (LOOM_SOLVER_TLS_PORT, 50051), its plaintext health port (LOOM_SOLVER_HEALTH_PORT, 50081).
@@ -47,10 +48,11 @@ services:
       LOOM_TLS_CERT: /run/secrets/solver.crt
       LOOM_TLS_KEY: /run/secrets/solver.key
       LOOM_TLS_CA: /run/secrets/ca.crt
-      LOOM_TOKENS: /run/secrets/tokens.json
-    secrets: [ca.crt, solver.crt, solver.key, tokens.json]
+      LOOM_TOKENS: /run/loom/tokens/tokens.json
+    secrets: [ca.crt, solver.crt, solver.key]
     volumes:
       - ./door.yaml:/etc/loom/project.yaml:ro
+      - ./secrets/tokens:/run/loom/tokens:ro
       - journal:/var/lib/loom
     ports:
       - "127.0.0.1:${LOOM_SOLVER_PORT:-50052}:50052"
@@ -65,8 +67,11 @@ services:
       LOOM_TLS_CERT: /run/secrets/evolution.crt
       LOOM_TLS_KEY: /run/secrets/evolution.key
       LOOM_TLS_CA: /run/secrets/ca.crt
-      LOOM_TOKENS: /run/secrets/tokens.json
-    secrets: [ca.crt, evolution.crt, evolution.key, tokens.json]
+      LOOM_TOKENS: /run/loom/tokens/tokens.json
+    secrets: [ca.crt, evolution.crt, evolution.key]
+    volumes:
+      - ./door.yaml:/etc/loom/project.yaml:ro
+      - ./secrets/tokens:/run/loom/tokens:ro
     depends_on: [solver]
 
 networks:
@@ -77,7 +82,6 @@ volumes:
 
 secrets:
   ca.crt: {file: ./secrets/ca.crt}
-  tokens.json: {file: ./secrets/tokens.json}
   solver.crt: {file: ./secrets/certs/solver.crt}
   solver.key: {file: ./secrets/certs/solver.key}
   form.crt: {file: ./secrets/certs/form.crt}

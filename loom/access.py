@@ -185,7 +185,8 @@ class TokenStore:
     A token is 32 random bytes, so a plain hash is as good as a slow one: nothing
     short of the token itself finds its hash.  The store is read again whenever
     the file changes, so a token created or revoked takes effect at once in
-    every running service.
+    every running service.  A change is written through a symbolic link to the
+    file it names, keeping that file's owner.
     """
 
     def __init__(self, path: str | Path) -> None:
@@ -204,8 +205,12 @@ class TokenStore:
         return list(data.get("tokens", []))
 
     def _write(self, records: Sequence[dict]) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        write_private(self.path, json.dumps({"version": 1, "tokens": list(records)}, indent=2).encode())
+        # through a symbolic link to the file it names, whose owner it keeps: a folder of its own, mounted
+        # into containers, then sees every change (deploy/certs.sh links tokens.json into secrets/tokens/)
+        target = self.path.resolve()
+        target.parent.mkdir(parents=True, exist_ok=True)
+        write_private(target, json.dumps({"version": 1, "tokens": list(records)}, indent=2).encode(),
+                      keep_owner=True)
 
     def create(self, name: str, role: str, *, replace: bool = False) -> str:
         """A new token for ``name`` with ``role``; the token itself is returned once and stored only hashed."""

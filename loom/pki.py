@@ -63,12 +63,27 @@ def check_name(name: str) -> str:
     return name
 
 
-def write_private(path: Path, data: bytes) -> None:
-    """``data`` into ``path`` with mode 0600 from the first byte (never world-readable, not even briefly)."""
+def write_private(path: Path, data: bytes, *, keep_owner: bool = False) -> None:
+    """``data`` into ``path`` with mode 0600 from the first byte (never world-readable, not even briefly).
+
+    The file is replaced whole (a reader sees the old content or the new, never a
+    part).  ``keep_owner``: the new file keeps the owner and group of the one it
+    replaces, when this process may give them (root, or the owner itself) — a file
+    handed to a service's user stays readable by it when someone else rewrites it.
+    """
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.unlink(missing_ok=True)
+    try:
+        before = os.stat(path) if keep_owner else None
+    except FileNotFoundError:
+        before = None
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
     with os.fdopen(fd, "wb") as f:
+        if before is not None and (before.st_uid, before.st_gid) != (os.geteuid(), os.getegid()):
+            try:
+                os.fchown(f.fileno(), before.st_uid, before.st_gid)
+            except PermissionError:  # not ours to give: the file is the writer's from now on
+                pass
         f.write(data)
     os.replace(tmp, path)
 

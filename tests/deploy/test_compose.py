@@ -20,7 +20,7 @@ import grpc
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from loom._exceptions import LoomError
+from loom._exceptions import LoomError, PermissionDenied, Unauthenticated
 from loom.client import SolverClient
 from loom.credentials import Credentials
 from loom.events import ModelStarted
@@ -112,8 +112,12 @@ class Stack:
                     f"s = g.HealthStub(c).Watch(h.HealthCheckRequest(), timeout={timeout}, wait_for_ready=True)\n"
                     "sys.exit(0 if any(r.status == h.HealthCheckResponse.SERVING for r in s) else 1)")
 
-    def client(self) -> SolverClient:
-        return SolverClient(self.solver, credentials=Credentials(ca=str(self.ca), token=self.token))
+    def create_token(self, name: str, role: str) -> str:
+        return _run(str(BIN / "loom"), "token", "create", name, "--role", role, "--project",
+                    str(self.folder / "door.yaml")).stdout.strip()
+
+    def client(self, token: str = "") -> SolverClient:
+        return SolverClient(self.solver, credentials=Credentials(ca=str(self.ca), token=token or self.token))
 
     def cli(self, *args: str) -> subprocess.CompletedProcess:
         env = {**os.environ, "LOOM_SOLVER": self.solver, "LOOM_TLS_CA": str(self.ca), "LOOM_TOKEN": self.token}
@@ -139,9 +143,7 @@ def stack(tmp_path_factory):
     s = Stack(folder)
     env = {**os.environ, "LOOM_DEPLOY_DIR": str(folder)}
     _run(str(ROOT / "deploy/certs.sh"), env=env)
-    s.token = _run(str(BIN / "loom"), "token", "create", "ci", "--role", "admin", "--project",
-                   str(folder / "door.yaml")).stdout.strip()
-    _run(str(ROOT / "deploy/certs.sh"), env=env)  # tokens.json, now with the token, to the containers' user
+    s.token = s.create_token("ci", "admin")  # after certs.sh, as deploy/README.md says: the file keeps its owner
     try:
         s.compose("up", "-d")
         wait_serving(s.health, UP_TIMEOUT)
@@ -158,6 +160,22 @@ def test_b_pillar_scenario_from_the_host(stack):
     done = stack.cli("run", str(ROOT / "scenarios/b_pillar.yaml"))
     assert done.returncode == 0, done.stdout + done.stderr
     assert "2 passed, 0 failed" in done.stdout
+
+
+def test_a_token_created_or_revoked_while_the_stack_runs_counts_at_once(stack):
+    """The token store's folder is mounted as it is: no restart between `loom token create` and the first call."""
+    token = stack.create_token("late", "viewer")
+    client = stack.client(token)
+    try:
+        head = client.head()  # accepted: the solver read the store again when the file changed
+        assert head >= 1
+        with pytest.raises(PermissionDenied, match="may not write form.b_pillar_scale"):  # a viewer reads only
+            client.propagate({"form.b_pillar_scale": 1.1})
+        _run(str(BIN / "loom"), "token", "revoke", "late", "--project", str(stack.folder / "door.yaml"))
+        with pytest.raises(Unauthenticated):
+            client.head()
+    finally:
+        client.close()
 
 
 def test_glass_replicas_answer_behind_one_name(stack):

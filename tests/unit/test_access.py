@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import stat
 from pathlib import Path
 
@@ -98,6 +99,28 @@ def test_tokens_are_stored_hashed_shown_once_and_revoked_at_once(tmp_path: Path)
         other.create("alice", "viewer")
     assert other.revoke("alice") and not other.revoke("alice")
     assert store.identify(token) is None  # the first store sees the file change
+
+
+def test_a_token_store_behind_a_link_is_changed_where_it_lives_keeping_its_owner(tmp_path: Path) -> None:
+    """deploy/certs.sh's arrangement: tokens.json links into a folder that containers mount, whose user owns it."""
+    folder = tmp_path / "tokens"
+    folder.mkdir()
+    (folder / "tokens.json").write_text('{"version": 1, "tokens": []}')
+    (tmp_path / "tokens.json").symlink_to("tokens/tokens.json")
+    if os.geteuid() == 0:  # as root, hand the file to another user, as certs.sh does (uid 10001)
+        os.chown(folder / "tokens.json", 10001, 10001)
+    store = TokenStore(tmp_path / "tokens.json")
+    token = store.create("ci", "admin")
+    assert (tmp_path / "tokens.json").is_symlink()  # the link stays; the file it names changed
+    assert json.loads((folder / "tokens.json").read_text())["tokens"][0]["name"] == "ci"
+    assert sorted(p.name for p in folder.iterdir()) == ["tokens.json"]  # no temporary file left behind
+    mounted = TokenStore(folder / "tokens.json")  # what a container reads
+    assert mounted.identify(token) == Identity("ci", "token", ("admin",))
+    st = (folder / "tokens.json").stat()
+    assert stat.S_IMODE(st.st_mode) == 0o600
+    if os.geteuid() == 0:
+        assert (st.st_uid, st.st_gid) == (10001, 10001)
+    assert store.revoke("ci") and mounted.identify(token) is None
 
 
 def test_certificates_carry_their_identity_and_keys_are_private(tmp_path: Path) -> None:
