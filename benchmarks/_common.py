@@ -103,11 +103,18 @@ class Children:
         env["PYTHONUNBUFFERED"] = "1"
         return env
 
-    def spawn(self, argv: list[str], name: str) -> tuple[subprocess.Popen, Path]:
-        """Start ``argv + [--port-file F]``-style child; the caller passes the port file inside argv."""
+    def spawn(self, argv: list[str], name: str, env: dict[str, str] | None = None) -> tuple[subprocess.Popen, Path]:
+        """Start ``argv + [--port-file F]``-style child; the caller passes the port file inside argv.
+        ``env``: variables to add to (or, empty, remove from) this process's environment."""
         log = open(self.dir / f"{name}.log", "wb")
+        full = self.env()
+        for key, value in (env or {}).items():
+            if value:
+                full[key] = value
+            else:
+                full.pop(key, None)
         proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                env=self.env(), cwd=str(ROOT))
+                                env=full, cwd=str(ROOT))
         log.close()
         self.procs.append(proc)
         return proc, self.dir / f"{name}.log"
@@ -134,22 +141,24 @@ class Children:
         self.wait_port(pf, proc, log)
         return {name: int(port) for name, port in (line.split() for line in pf.read_text().splitlines()[1:])}
 
-    def model_hosts(self, names: Sequence[str], model: str = "_common:Inc") -> dict[str, int]:
+    def model_hosts(self, names: Sequence[str], model: str = "_common:Inc", *, tag: str = "",
+                    env: dict[str, str] | None = None) -> dict[str, int]:
         """One real model host process per name, all started before waiting; {name: port}."""
         started = []
         for name in names:
-            pf = self.port_file(name)
+            pf = self.port_file(f"{name}{tag}")
             proc, log = self.spawn([PYTHON, "-m", "loom.services.model_host", "--model", model, "--name", name,
-                                    "--port", "0", "--port-file", str(pf), "--log-level", "WARNING"], name)
+                                    "--port", "0", "--port-file", str(pf), "--log-level", "WARNING"],
+                                   f"{name}{tag}", env)
             started.append((name, pf, proc, log))
         return {name: self.wait_port(pf, proc, log) for name, pf, proc, log in started}
 
-    def solver(self, project: Path, addresses: dict[str, int], name: str) -> int:
+    def solver(self, project: Path, addresses: dict[str, int], name: str, env: dict[str, str] | None = None) -> int:
         pf = self.port_file(name)
         models = ",".join(f"{m}=127.0.0.1:{p}" for m, p in addresses.items())
         proc, log = self.spawn([PYTHON, "-m", "loom.services.solver", str(project), "--model", models,
                                 "--state-dir", str(self.dir / f"{name}-state"), "--port", "0",
-                                "--port-file", str(pf), "--log-level", "WARNING"], name)
+                                "--port-file", str(pf), "--log-level", "WARNING"], name, env)
         return self.wait_port(pf, proc, log)
 
     def stop(self) -> None:

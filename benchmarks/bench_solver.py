@@ -1,6 +1,6 @@
 """Solver benchmarks: every figure a ratio against a floor measured in the same run.
 
-    .venv/bin/python benchmarks/bench_solver.py            # full, about 2 minutes on 2 cores
+    .venv/bin/python benchmarks/bench_solver.py            # full, about 3 minutes on 2 cores
     .venv/bin/python benchmarks/bench_solver.py --quick    # smoke run, under 30 s
     .venv/bin/python benchmarks/bench_solver.py --only hop --profile
 
@@ -12,6 +12,12 @@
             scaling (goal: 1,000 within 2x of 10).
 3. loops  — sweeps to converge Sellar and the pump loop to 1e-10, with and without
             Aitken, and the final error against the published / closed-form solution.
+
+4. tracing — tracing on against off in the same run (issue 10, goal: per hop within 5 %).  Two sets of the
+            hop benchmark's chains (1 and 10 models, one host process per model, a solver each), one with
+            every solver and host tracing (every span sampled, OTLP to a sink process that drops them), one
+            without; the rounds alternate which set goes first, and each round's on/off ratio is taken
+            within the round, so the machine's drift between runs does not enter it.
 
 No figure is asserted: the benchmark prints ratios and the goals beside them.
 See benchmarks/README.md for what each figure includes.
@@ -49,6 +55,8 @@ from loom.services.model_host import instantiate  # noqa: E402
 from loom.solver import Engine  # noqa: E402
 
 HOP_GOAL = 1.3
+#: Tracing on / off, per hop (issue 10).
+TRACING_GOAL = 1.05
 SCALE_GOAL = 2.0
 #: The journal commit of one changed value, 1,000 models against 10.
 JOURNAL_SCALE_GOAL = 1.2
@@ -244,6 +252,77 @@ def bench_hop(quick: bool, profile: bool) -> None:
         for ch in channels:
             ch.close()
     finally:
+        kids.stop()
+
+
+# -- 4. tracing on vs off, in one run ------------------------------------------------------------------------------
+def start_sink(kids: C.Children) -> str:
+    """An OTLP/gRPC sink process that counts and drops spans; its endpoint."""
+    port_file = kids.port_file("otlp-sink")
+    proc, log = kids.spawn([sys.executable, str(C.HERE / "_otlp_sink.py"), str(port_file)], "otlp-sink")
+    return f"http://127.0.0.1:{kids.wait_port(port_file, proc, log)}"
+
+
+def bench_tracing(quick: bool) -> None:
+    ns = [1, 4] if quick else [1, 10]
+    nmax = max(ns)
+    rounds = 4 if quick else 16
+    k_prop = 6 if quick else 15
+    kids = C.Children()
+    clients: dict[tuple[str, int], SolverClient] = {}
+    try:
+        t0 = time.perf_counter()
+        endpoint = start_sink(kids)
+        envs = {"off": {"OTEL_EXPORTER_OTLP_ENDPOINT": "", "OTEL_EXPORTER_OTLP_TRACES_ENDPOINT": "",
+                        "OTEL_TRACES_EXPORTER": ""},
+                "on": {"OTEL_EXPORTER_OTLP_ENDPOINT": endpoint, "OTEL_EXPORTER_OTLP_INSECURE": "true",
+                       "OTEL_TRACES_SAMPLER": "always_on"}}
+        names = [f"m{i}" for i in range(nmax)]
+        for mode, env in envs.items():
+            hosts = kids.model_hosts(names, tag=f"-{mode}", env=env)
+            for n in ns:
+                project = kids.dir / f"chain{n}-{mode}.yaml"
+                project.write_text(chain_yaml(n, kids.dir / f"chain{n}-{mode}-state"))
+                port = kids.solver(project, {m: hosts[m] for m in names[:n]}, f"solver{n}-{mode}", env)
+                clients[(mode, n)] = SolverClient(f"127.0.0.1:{port}")
+        print(f"tracing: 2 × {nmax} model hosts, {len(clients)} solvers and an OTLP sink up in "
+              f"{time.perf_counter() - t0:.1f} s", flush=True)
+        counter = [0.0]
+
+        def prop(client: SolverClient, dry: bool) -> None:
+            counter[0] += 1.0
+            client.propagate({"m0.x": counter[0] + (0.5 if dry else 0.0)}, dry_run=dry)
+
+        for client in clients.values():
+            client.wait_ready()
+            for _ in range(10):  # warm up every path
+                prop(client, False)
+                prop(client, True)
+        fig: dict[str, list[float]] = {}
+        for r in range(rounds):
+            for mode in ("off", "on") if r % 2 == 0 else ("on", "off"):
+                for n in ns:
+                    fig.setdefault(f"{mode}c{n}", []).append(
+                        C.median(C.time_calls(lambda c=clients[(mode, n)]: prop(c, False), k_prop)))
+                    fig.setdefault(f"{mode}d{n}", []).append(
+                        C.median(C.time_calls(lambda c=clients[(mode, n)]: prop(c, True), k_prop)))
+
+        def slope(key: str) -> list[float]:
+            return [C.fit_line(ns, [fig[f"{key}{n}"][i] for n in ns])[0] for i in range(rounds)]
+
+        for what, key in (("committed", "c"), ("dry run", "d")):
+            off, on = slope(f"off{key}"), slope(f"on{key}")
+            row("trace", f"per hop, {what}, tracing off", off)
+            row("trace", f"per hop, {what}, tracing on: ratio on / off within each round", on,
+                ratio=[b / a for a, b in zip(off, on)], goal=TRACING_GOAL)
+        off, on = [t / nmax for t in fig[f"offc{nmax}"]], [t / nmax for t in fig[f"onc{nmax}"]]
+        row("trace", f"all-in per hop, chain of {nmax} committed / {nmax}, tracing off", off)
+        row("trace", "all-in per hop, tracing on: ratio on / off within each round", on,
+            ratio=[b / a for a, b in zip(off, on)], goal=TRACING_GOAL,
+            note="every span sampled; solvers and hosts export OTLP/gRPC to a sink process")
+    finally:
+        for client in clients.values():
+            client.close()
         kids.stop()
 
 
@@ -567,7 +646,7 @@ def bench_loops(quick: bool) -> list[dict]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer rounds and sizes: a smoke run under 30 s")
-    parser.add_argument("--only", choices=["hop", "scale", "loops"], action="append",
+    parser.add_argument("--only", choices=["hop", "scale", "loops", "tracing"], action="append",
                         help="run only these benchmarks (repeatable)")
     parser.add_argument("--profile", action="store_true", help="print cProfile tables of the engine's hot paths")
     parser.add_argument("--json", help="also write the figures to this file")
@@ -590,7 +669,7 @@ def main(argv: list[str] | None = None) -> int:
         os.environ["OTEL_EXPORTER_OTLP_ENDPOINT"] = f"http://127.0.0.1:{port_file.read_text().strip()}"
         os.environ["OTEL_EXPORTER_OTLP_INSECURE"] = "true"
         print(f"tracing on: spans to the OTLP sink at {os.environ['OTEL_EXPORTER_OTLP_ENDPOINT']}", flush=True)
-    which = args.only or ["hop", "scale", "loops"]
+    which = args.only or ["hop", "scale", "loops", "tracing"]
     started = time.perf_counter()
     print(f"bench_solver {'--quick ' if args.quick else ''}on {platform.node()} "
           f"({platform.processor() or platform.machine()}), {__import__('os').cpu_count()} cores, "
@@ -603,6 +682,8 @@ def main(argv: list[str] | None = None) -> int:
         bench_scale(args.quick, args.profile)
     if "loops" in which:
         loops = bench_loops(args.quick)
+    if "tracing" in which:
+        bench_tracing(args.quick)
     print_table()
     print(f"\n(ms figures: median over rounds of per-round medians; spread = min–max of the round medians; "
           f"ratios computed per round against that round's floor)\ntotal {time.perf_counter() - started:.1f} s")
