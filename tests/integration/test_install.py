@@ -19,6 +19,7 @@ import subprocess
 import sys
 import tarfile
 import tomllib
+import urllib.request
 import zipfile
 from email.parser import Parser
 from pathlib import Path
@@ -36,6 +37,9 @@ STEM = f"{NAME.replace('-', '_')}-{VERSION}"  # the sdist's folder and the wheel
 LOCK = ROOT / "requirements.lock"
 # Not copied into the build: the venv, tools, run state, build output, caches, the Node host's packages.
 SKIP = {".git", ".venv", ".tools", ".loom", "out", "build", "dist", "node_modules", "__pycache__"}
+WEB = ROOT / "services" / "web"
+#: What `loom web` prints once it listens (tests/integration/webserver.py reads the same line).
+WEB_READY = re.compile(r"^loom web: serving .* at (http://\S+/) ")
 INSTALL_TIMEOUT = 900
 
 
@@ -63,7 +67,11 @@ def run(cmd: list[str | Path], *, cwd: Path, env: dict[str, str] | None = None,
 
 def copy_tree(into: Path) -> Path:
     def ignore(folder: str, names: list[str]) -> set[str]:
+        if Path(folder).resolve().is_relative_to(WEB / "node_modules"):
+            return set()  # three.js as `make web-assets` installs it (its build/ too): the wheel carries it
         skipped = {n for n in names if n in SKIP or n.endswith(".egg-info") or n.startswith(".")}
+        if Path(folder).resolve() == WEB:
+            skipped.discard("node_modules")
         # the tree's generated code (make setup's), never what the build ships
         skipped |= {n for n in names if (Path(folder) / n).is_file() and _generated(Path(folder) / n)}
         if Path(folder).resolve() == ROOT / "loom":
@@ -265,8 +273,36 @@ def check_installed(venv: Path, examples: Path, work: Path) -> None:
         run([loom, "set", "pipe.static_head=6 m", "--json"], cwd=work, env=env, timeout=60)
         after = json.loads(run([loom, "get", "pipe.flow", "--json"], cwd=work, env=env, timeout=60).stdout)
         assert after["revision"] == 2 and after["values"]["pipe.flow"]["value"] < got["values"]["pipe.flow"]["value"]
+        check_web(loom, work, env)
     finally:
         subprocess.run([loom, "down"], cwd=work, env=env, capture_output=True, timeout=60)
+
+
+def check_web(loom: Path, work: Path, env: dict[str, str]) -> None:
+    """`loom web` of the installed package serves its pages and the three.js they import (the wheel carries it)."""
+    proc = subprocess.Popen([loom, "web", "--port", "0"], cwd=work, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    try:
+        assert proc.stdout is not None
+        lines = []
+        for line in proc.stdout:  # the readiness line, or the process's end
+            lines.append(line)
+            if (ready := WEB_READY.match(line)) is not None:
+                break
+        else:
+            raise AssertionError(f"loom web exited {proc.wait()}: {''.join(lines)}")
+        url = ready.group(1)
+        with urllib.request.urlopen(url + "door", timeout=30) as page:
+            assert page.status == 200 and b"importmap" in page.read()
+        for served, source in (("vendor/three/build/three.module.js", "build/three.module.js"),
+                               ("vendor/three/examples/jsm/loaders/GLTFLoader.js", "examples/jsm/loaders/GLTFLoader.js")):
+            with urllib.request.urlopen(url + served, timeout=30) as got:
+                assert got.read() == (WEB / "node_modules" / "three" / source).read_bytes(), served
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+        if proc.stdout is not None:
+            proc.stdout.close()
 
 
 @pytest.mark.integration
