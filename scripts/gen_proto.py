@@ -75,17 +75,12 @@ def philote_descriptors(sdist: Path) -> list[bytes]:
     return [found[k] for k in sorted(found)]
 
 
-def generate_philote(sdist: Path, out: Path = PHILOTE_OUT) -> int:
-    """``data_pb2.py``, ``disciplines_pb2.py`` and ``disciplines_pb2_grpc.py`` of Philote's contract in ``out``.
-
-    The descriptors are renamed into ``loom/adapters/philote/`` so that the generated imports are this package's;
-    the proto package (``philote``), and so every service and method name on the wire, stays Philote's.
-    """
-    import shutil
-    import tempfile
-
+def philote_descriptor_set(sdist: Path) -> bytes:
+    """Philote's contract from philote-mdo's sdist as one serialized ``FileDescriptorSet``, its files renamed into
+    ``loom/adapters/philote/`` so that the code generated from it imports this package's modules; the proto
+    package (``philote``), and so every service and method name on the wire, stays Philote's.  The sdist of
+    Loom carries it (setup.py), so that a wheel built from that sdist has the adapter's wire code too."""
     from google.protobuf import descriptor_pb2
-    from grpc_tools import protoc
 
     files = descriptor_pb2.FileDescriptorSet()
     for blob in philote_descriptors(sdist):
@@ -97,9 +92,29 @@ def generate_philote(sdist: Path, out: Path = PHILOTE_OUT) -> int:
         del fd.dependency[:]
         fd.dependency.extend(deps)
         files.file.append(fd)
+    _check_philote(files, sdist)
+    return files.SerializeToString()
+
+
+def _check_philote(files, source: Path) -> None:  # noqa: ANN001
     names = {fd.name for fd in files.file}
     if names != set(PHILOTE_FILES.values()):
-        raise SystemExit(f"gen_proto: {sdist} has {sorted(names)}, expected {sorted(PHILOTE_FILES.values())}")
+        raise SystemExit(f"gen_proto: {source} has {sorted(names)}, expected {sorted(PHILOTE_FILES.values())}")
+
+
+def generate_philote(source: Path, out: Path = PHILOTE_OUT) -> int:
+    """``data_pb2.py``, ``disciplines_pb2.py`` and their ``_grpc`` modules of Philote's contract in ``out``, from
+    philote-mdo's sdist or from the descriptor set :func:`philote_descriptor_set` made of it (``*.binpb``)."""
+    import shutil
+    import tempfile
+
+    from google.protobuf import descriptor_pb2
+    from grpc_tools import protoc
+
+    files = descriptor_pb2.FileDescriptorSet.FromString(
+        source.read_bytes() if source.suffix == ".binpb" else philote_descriptor_set(source))
+    _check_philote(files, source)
+    names = {fd.name for fd in files.file}
     from google.protobuf import empty_pb2, struct_pb2  # the well-known files they import, from this protobuf
 
     for module in (empty_pb2, struct_pb2):
@@ -114,6 +129,7 @@ def generate_philote(sdist: Path, out: Path = PHILOTE_OUT) -> int:
         if rc != 0:
             print(f"gen_proto: protoc failed with {rc} on Philote's contract", file=sys.stderr)
             return rc
+        out.mkdir(parents=True, exist_ok=True)
         for path in (Path(tmp) / "loom" / "adapters" / "philote").glob("*_pb2*.py"):
             shutil.copyfile(path, out / path.name)
     return 0
