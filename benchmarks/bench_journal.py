@@ -50,13 +50,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import _common as C  # noqa: E402
 from loom import Blob, _blobstore  # noqa: E402
-from loom.client import LocalModelClient  # noqa: E402
+from loom.evaluation import LocalModelClient  # noqa: E402
 from loom.journal import Journal, ValueChangeEntry  # noqa: E402
 from loom.project import bind, load_project  # noqa: E402
 from loom.services.model_host import instantiate  # noqa: E402
 from loom.solver import Engine  # noqa: E402
-from loom.v1 import solver_pb2 as spb  # noqa: E402
-from loom.codec import to_proto  # noqa: E402
 
 DOOR = C.ROOT / "examples" / "door" / "project.yaml"
 BYTES_GOAL_MB = 0.25
@@ -169,8 +167,7 @@ def bench_door(quick: bool, tmp: Path) -> tuple[Path, list]:
     lattice_shape = engine.project.interfaces["form"]["lattice"].shape[:-1]
     for scale, lattice in designs(count, lattice_shape):
         t0 = time.perf_counter()
-        out = engine.propagate([spb.Change(path="form.b_pillar_scale", value=to_proto(scale)),
-                                spb.Change(path="form.lattice", value=to_proto(lattice))])
+        out = engine.propagate({"form.b_pillar_scale": scale, "form.lattice": lattice})
         seconds.append(time.perf_counter() - t0)
         record = engine.journal.revision(out.revision, blob_data=False)
         raw, by_media = payload(record, held)

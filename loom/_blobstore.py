@@ -14,7 +14,7 @@ when packing (right to left when unpacking):
     transposed (byte 0 of every record, then byte 1 of every record, ...), then the
     tail.  Records of floats compress far better so: the sign and exponent bytes of
     neighbouring values are alike.  Used for binary STL (an 84-byte header, then
-    50-byte triangles) and GLB (4-byte words).
+    50-byte triangles) and GLB (4-byte words, or 8-byte records: Loom's quantized normals).
 
 :func:`pack` tries the plain and, for those media types, the shuffled form and keeps
 the smallest.  Why Zstandard, and the ratios measured on the door's blobs, are in
@@ -31,7 +31,7 @@ ZSTD_LEVEL = 9
 #: Media type -> the shuffles worth trying for it, as (header bytes, record bytes).
 SHUFFLES: dict[str, tuple[tuple[int, int], ...]] = {
     "model/stl": ((84, 50),),
-    "model/gltf-binary": ((0, 4),),
+    "model/gltf-binary": ((0, 4), (0, 8)),  # 4-byte words; Loom's 8-byte quantized normals
 }
 #: Blobs smaller than this are stored raw: a frame's header would eat the gain.
 MIN_COMPRESS = 64

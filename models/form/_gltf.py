@@ -42,7 +42,14 @@ GLTF_FROM_MODEL = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
 PAINT = {"name": "paint", "base_color": (0.089, 0.147, 0.263, 1.0), "metallic": 0.0, "roughness": 0.4}
 
 _ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
-_FLOAT, _UNSIGNED_INT = 5126, 5125
+_FLOAT, _UNSIGNED_INT, _SHORT = 5126, 5125, 5122
+#: Normals are stored as normalized 16-bit integers (KHR_mesh_quantization): within 0.02° of the float32
+#: ones, and a third of the bytes a journal keeps for every new form (docs/meshes.md).
+_QUANTIZATION = "KHR_mesh_quantization"
+_NORMAL_SCALE = 32767.0
+#: A quantized normal's record: x, y, z as int16 and two bytes of padding (a vertex attribute's stride is a
+#: multiple of 4 bytes).
+_NORMAL_STRIDE = 8
 _JSON, _BIN = 0x4E4F534A, 0x004E4942
 _generator: list[str] = []
 
@@ -206,14 +213,23 @@ def glb(positions: np.ndarray, indices: bytes | np.ndarray, *, name: str, materi
     return _pack(name, material, index_bytes, 3 * tri.count, tri.span, pos, (lo, hi), nrm)
 
 
+def quantized_normals(nrm: np.ndarray) -> bytes:
+    """Unit normals (n, 3) as KHR_mesh_quantization's normalized int16, a padded 8-byte record each."""
+    records = np.zeros((len(nrm), _NORMAL_STRIDE // 2), dtype=np.int16)
+    np.rint(np.clip(nrm, -1.0, 1.0) * _NORMAL_SCALE, out=records[:, :3], casting="unsafe")
+    return records.tobytes()
+
+
 def _pack(name: str, material: dict, index_bytes: bytes, n_idx: int, span: tuple[int, int],
           pos: np.ndarray, bounds: tuple[list[float], list[float]], nrm: np.ndarray) -> bytes:
-    pos_bytes, nrm_bytes = pos.tobytes(), nrm.tobytes()
-    # Every length is a multiple of 4 (uint32 indices, float32 vectors): each view starts aligned.
+    pos_bytes, nrm_bytes = pos.tobytes(), quantized_normals(nrm)
+    # Every length is a multiple of 4 (uint32 indices, float32 vectors, 8-byte normals): each view starts aligned.
     views = [(index_bytes, _ELEMENT_ARRAY_BUFFER), (pos_bytes, _ARRAY_BUFFER), (nrm_bytes, _ARRAY_BUFFER)]
     offsets = np.cumsum([0] + [len(b) for b, _ in views]).tolist()
     doc = {
         "asset": {"version": "2.0", "generator": generator()},
+        "extensionsUsed": [_QUANTIZATION],
+        "extensionsRequired": [_QUANTIZATION],
         "scene": 0,
         "scenes": [{"nodes": [0]}],
         "nodes": [{"name": name, "mesh": 0}],
@@ -222,13 +238,14 @@ def _pack(name: str, material: dict, index_bytes: bytes, n_idx: int, span: tuple
         "materials": [_material(material)],
         "buffers": [{"byteLength": offsets[-1]}],
         "bufferViews": [{"buffer": 0, "byteOffset": offsets[k], "byteLength": len(b), "target": t}
+                        | ({"byteStride": _NORMAL_STRIDE} if k == 2 else {})
                         for k, (b, t) in enumerate(views)],
         "accessors": [
             {"bufferView": 0, "componentType": _UNSIGNED_INT, "count": n_idx, "type": "SCALAR",
              "min": [span[0]], "max": [span[1]]},
             {"bufferView": 1, "componentType": _FLOAT, "count": len(pos), "type": "VEC3",
              "min": bounds[0], "max": bounds[1]},
-            {"bufferView": 2, "componentType": _FLOAT, "count": len(nrm), "type": "VEC3"},
+            {"bufferView": 2, "componentType": _SHORT, "normalized": True, "count": len(nrm), "type": "VEC3"},
         ],
     }
     text = json.dumps(doc, separators=(",", ":")).encode()

@@ -16,7 +16,7 @@ import pytest
 from loom.services import supervisor
 from loom.services.evolution import EvolutionClient
 
-from ..unit.gltf_check import assert_valid, mesh_of, remaining
+from ..unit.gltf_check import UNIT_TOL, assert_valid, mesh_of, remaining
 from .conftest import EXAMPLES
 
 pytestmark = pytest.mark.integration
@@ -30,7 +30,7 @@ def _y_up_door(data: bytes, bbox: np.ndarray, name: str) -> None:
     assert p[:, 1].min() == pytest.approx(bbox[0, 2], abs=1e-6) and p[:, 1].max() == pytest.approx(bbox[1, 2], abs=1e-6)
     assert p[:, 2].min() == pytest.approx(bbox[0, 1], abs=1e-6) and p[:, 2].max() == pytest.approx(bbox[1, 1], abs=1e-6)
     assert -p[:, 0].max() == pytest.approx(bbox[0, 0], abs=1e-6)
-    assert np.allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-6) and float(np.mean(n[:, 2])) > 0.8
+    assert np.allclose(np.linalg.norm(n, axis=1), 1.0, atol=UNIT_TOL) and float(np.mean(n[:, 2])) > 0.8
     assert m["material"]["pbrMetallicRoughness"]["metallicFactor"] <= 0.1 and m["material"]["doubleSided"] is True
 
 
@@ -66,7 +66,7 @@ def test_the_door_and_the_evolution_service_write_valid_y_up_glbs(up, tmp_path):
         assert artifact.media_type == "model/gltf-binary"
         m = mesh_of(artifact.data)
         assert m["doc"]["nodes"][0]["name"] == p.variant_id and m["doc"]["meshes"][0]["name"] == p.variant_id
-        assert np.allclose(np.linalg.norm(m["normals"], axis=1), 1.0, atol=1e-6)
+        assert np.allclose(np.linalg.norm(m["normals"], axis=1), 1.0, atol=UNIT_TOL)
         assert np.ptp(m["positions"][:, 1]) > 1.0 and np.ptp(m["positions"][:, 2]) < 0.5  # a door standing in Y
         blobs[f"variant {p.variant_id}"] = artifact.data
 

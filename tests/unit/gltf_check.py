@@ -82,21 +82,32 @@ def read_glb(data: bytes) -> tuple[dict[str, Any], bytes]:
     return doc, data[at + 8:at + 8 + bin_len]
 
 
+#: The step of a normal stored as a normalized int16 (KHR_mesh_quantization), as Loom's GLBs store them.
+NORMAL_STEP = 1.0 / 32767
+#: How far such a normal's length may be from 1: each of its three components rounded by half a step, and
+#: the float32 unit vector it was rounded from.
+UNIT_TOL = np.sqrt(3) * NORMAL_STEP / 2 + 1e-6
 _COMPONENTS = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
 _WIDTHS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
 
 
 def accessor(doc: dict[str, Any], binary: bytes, index: int) -> np.ndarray:
-    """An accessor's elements (count, width) from the BIN chunk (tightly packed views, as Loom writes them)."""
+    """An accessor's elements (count, width) from the BIN chunk, read by its view's stride, normalized integers
+    as the floats they stand for."""
     acc = doc["accessors"][index]
     view = doc["bufferViews"][acc["bufferView"]]
-    assert "byteStride" not in view
     dtype = np.dtype(_COMPONENTS[acc["componentType"]]).newbyteorder("<")
     width = _WIDTHS[acc["type"]]
     start = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
-    count = acc["count"] * width
-    assert start + count * dtype.itemsize <= view.get("byteOffset", 0) + view["byteLength"]
-    return np.frombuffer(binary, dtype=dtype, count=count, offset=start).reshape(acc["count"], width)
+    stride = view.get("byteStride", width * dtype.itemsize)  # bytes from one element to the next
+    assert stride % dtype.itemsize == 0 and stride >= width * dtype.itemsize
+    items = (acc["count"] - 1) * stride // dtype.itemsize + width  # the last element ends the accessor
+    assert start + items * dtype.itemsize <= view.get("byteOffset", 0) + view["byteLength"]
+    flat = np.frombuffer(binary, dtype=dtype, count=items, offset=start)
+    values = np.lib.stride_tricks.as_strided(flat, shape=(acc["count"], width), strides=(stride, dtype.itemsize))
+    if acc.get("normalized"):  # KHR_mesh_quantization's rule for signed components: max(c / (2^(b-1) - 1), -1)
+        return np.maximum(values / float(np.iinfo(dtype).max), -1.0)
+    return values.copy()
 
 
 def mesh_of(data: bytes) -> dict[str, Any]:

@@ -47,7 +47,7 @@ def test_a_smooth_binary_stl_is_shuffled_then_compressed_and_comes_back_exactly(
 def test_a_glb_comes_back_exactly():
     data = glb_bytes(*smooth_mesh())
     codec, stored = store.pack("model/gltf-binary", data)
-    assert codec in ("zstd", "shuffle:0:4+zstd") and len(stored) * 2 < len(data)
+    assert codec in ("zstd", "shuffle:0:4+zstd", "shuffle:0:8+zstd") and len(stored) * 2 < len(data)
     assert store.unpack(codec, stored) == data
 
 

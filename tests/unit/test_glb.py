@@ -20,7 +20,8 @@ import yaml
 from loom.models.form import DoorForm
 from loom.models.form import _shapes
 
-from gltf_check import DoorNetwork, assert_valid, mesh_of, remaining, three_load, validate  # beside this file (tests/unit is on sys.path)
+from gltf_check import (NORMAL_STEP, UNIT_TOL, DoorNetwork, assert_valid, mesh_of,  # beside this file
+                        remaining, three_load, validate)  # (tests/unit is on sys.path)
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 GLB = "model/gltf-binary"
@@ -116,7 +117,7 @@ def test_a_file_with_a_fault_is_caught_by_the_validator(door_glbs):
     doc = m["doc"]
     view = doc["bufferViews"][doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"]["NORMAL"]]["bufferView"]]
     start = 20 + struct.unpack_from("<I", data, 12)[0] + 8 + view["byteOffset"]
-    data[start:start + 12] = np.array([2.0, 0.0, 0.0], dtype="<f4").tobytes()
+    data[start:start + 6] = np.array([32767, 32767, 0], dtype="<i2").tobytes()  # (1, 1, 0): of length √2
     issues = validate({"broken": bytes(data)})["broken"]["issues"]
     assert issues["numErrors"] >= 1
     assert "ACCESSOR_VECTOR3_NON_UNIT" in {m["code"] for m in issues["messages"]}
@@ -170,7 +171,7 @@ def test_the_b_pillar_scale_makes_the_glb_taller_along_y(door_glbs):
 def _check_normals(m: dict, *, all_outward: bool, mean_outward: float = 0.8) -> None:
     n, p, t = m["normals"], m["positions"], m["triangles"]
     assert n.shape == p.shape
-    assert np.allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-6)
+    assert np.allclose(np.linalg.norm(n, axis=1), 1.0, atol=UNIT_TOL)
     # derived from the surface: each triangle's own normal (from its winding) agrees with its vertices' normals
     face = np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]])
     big = np.linalg.norm(face, axis=1) > 1e-12
@@ -290,13 +291,13 @@ def test_the_grid_shortcut_gives_the_normals_of_the_general_path(form):
     a, b = mesh_of(_gltf.glb(grid, faces, name="grid")), mesh_of(_gltf.glb(grid, shuffled, name="shuffled"))
     assert _gltf._triangles(faces.astype(np.uint32).tobytes()).grid == 64
     assert _gltf._triangles(shuffled.astype(np.uint32).tobytes()).grid == 0
-    assert np.allclose(a["normals"], b["normals"], atol=2e-6)
+    assert np.allclose(a["normals"], b["normals"], atol=NORMAL_STEP + 2e-6)  # a float32 ulp apart may round apart
     p, t = a["positions"], a["triangles"]  # and both are the area-weighted means, computed here in float64
     cross = np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]])
     sums = np.zeros_like(p)
     for k in range(3):
         np.add.at(sums, t[:, k], cross)
-    assert np.allclose(a["normals"], sums / np.linalg.norm(sums, axis=1, keepdims=True), atol=2e-5)
+    assert np.allclose(a["normals"], sums / np.linalg.norm(sums, axis=1, keepdims=True), atol=2e-5 + NORMAL_STEP / 2)
 
 
 def test_a_degenerate_corner_still_gets_a_unit_normal():
@@ -307,6 +308,6 @@ def test_a_degenerate_corner_still_gets_a_unit_normal():
     faces = np.array([[0, 3, 1], [1, 3, 4], [1, 4, 2], [2, 4, 5], [4, 5, 4]])
     data = glb_bytes(pts, faces)
     m = mesh_of(data)
-    assert np.allclose(np.linalg.norm(m["normals"], axis=1), 1.0, atol=1e-6)
-    assert np.allclose(m["normals"], [0.0, 0.0, 1.0], atol=1e-6)  # model +y: glTF +Z
+    assert np.allclose(np.linalg.norm(m["normals"], axis=1), 1.0, atol=UNIT_TOL)
+    assert np.allclose(m["normals"], [0.0, 0.0, 1.0], atol=NORMAL_STEP / 2)  # model +y: glTF +Z
     assert_valid({"degenerate": data})
