@@ -54,7 +54,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=60, help="rounds of the phenotype case")
     parser.add_argument("--check-rounds", type=int, default=6, help="rounds of the verdict case")
+    parser.add_argument("--quick", action="store_true", help="5 and 2 rounds: a smoke run (benchmarks/run_all.py)")
     args = parser.parse_args()
+    if args.quick:
+        args.rounds, args.check_rounds = 5, 2
 
     import grpc
 

@@ -3,7 +3,8 @@
 Run: ``.venv/bin/python benchmarks/bench_web.py [--rounds N]``
 
 Starts the door project (``loom up``), its evolution service (``loom evolve serve``) and
-``loom web`` with the lattice-only gene spec (the 60 lattice genes), all on loopback, and
+``loom web`` with the shipped gene spec less its bone gene (the styling handles and free lattice
+genes: the lattice only), all on loopback, and
 drives the evolution page in Debian's Chromium (Playwright, WebGL by SwiftShader), at 1280 × 800.
 
 - click → nine rendered: the page's own clock from the Mutate button's click handler to
@@ -38,7 +39,7 @@ CHROMIUM_ARGS = ["--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--no
 
 def lattice_only() -> str:
     data = yaml.safe_load(GENES.read_text())
-    data["genes"] = [g for g in data["genes"] if not str(g["path"]).startswith("form.b_pillar_scale")]
+    data["genes"] = [g for g in data["genes"] if not str(g.get("path", "")).startswith("form.b_pillar_scale")]
     data["name"] = "door-lattice-only"
     return yaml.safe_dump(data)
 
@@ -122,7 +123,8 @@ def main() -> None:
               f"({fmt_spread(round_trips)}); one frame of nine viewports {median(frames) * 1e3:.1f} ms "
               f"({fmt_spread(frames)})")
         print(f"{'case':58s} {'median':>10s} {'spread (ms)':>22s} {'x RTT':>7s}")
-        print(f"{'click → 9 rendered, lattice only (60 genes)':58s} {median(timings) * 1e3:8.1f} ms "
+        label = f"click → 9 rendered, lattice only ({len(yaml.safe_load(genes.read_text())['genes'])} genes)"
+        print(f"{label:58s} {median(timings) * 1e3:8.1f} ms "
               f"{fmt_spread(timings):>22s} {median(timings) / median(round_trips):7.1f}")
         print(json.dumps({"rounds": len(timings), "median_ms": round(median(timings) * 1e3, 1), "goal_ms": 300}))
     finally:
