@@ -141,7 +141,7 @@ class GrpcModelClient(ModelClient):
         self._channel = self._connect()
         self._stub = model_pb2_grpc.ModelServiceStub(self._channel)
         self._interface: Interface | None = None
-        #: Channels watching the host for reconnection: each with its subscription and reconnection under way.
+        #: Channels watching the host for reconnection, each with the reconnections under way on it.
         self._watchers: list[tuple[grpc.Channel, list[grpc.Future]]] = []
         #: Channels replaced by fresh ones, kept open until replaced once more: calls may still run on them.
         self._retired: list[grpc.Channel] = []
