@@ -1,8 +1,10 @@
 """Prometheus metrics of a Loom server, on a port of its own (``--metrics-port``, env ``LOOM_METRICS_PORT``).
 
 Off (the default, port -1) nothing of prometheus_client is imported and :data:`ON` is None: the servicers
-test that one name and record nothing.  On, :func:`start` serves ``/metrics`` over plain HTTP from a thread
-of its own; what each server records:
+test that one name and record nothing.  On, :func:`start` serves ``/metrics`` from a thread of its own: over
+plain HTTP on a server without TLS (loopback), over mutual TLS on a server with TLS — its own certificate,
+and the scraper must present one of the project CA (``loom certs issue prometheus``), as every other caller
+off loopback does.  What each server records:
 
 - the solver: ``loom_propagations_total{outcome}`` (committed, unchanged, dry_run),
   ``loom_propagation_failures_total{reason}`` (the error's reason, e.g. MODEL_FAILED, LOOP_NOT_CONVERGED),
@@ -72,12 +74,16 @@ class Metrics:
         self.journal_revisions.set_function(lambda: float(journal.head()))
 
 
-def start(port: int, host: str = "") -> int:
-    """Serve ``/metrics`` on ``port`` (0: any free one) of ``host``; the port bound.  Turns :data:`ON` on."""
+def start(port: int, host: str = "", *, cert: str = "", key: str = "", ca: str = "") -> int:
+    """Serve ``/metrics`` on ``port`` (0: any free one) of ``host``; the port bound.  Turns :data:`ON` on.
+
+    With ``cert``, ``key`` and ``ca``: HTTPS, and a client certificate of ``ca`` required (prometheus_client's
+    own TLS).  The files are read once, at start: a renewed certificate reaches this port at a restart."""
     global ON
     from prometheus_client import start_http_server
 
     if ON is None:
         ON = Metrics()
-    server, _thread = start_http_server(port, addr=host or "127.0.0.1", registry=ON.registry)
+    tls = {"certfile": cert, "keyfile": key, "client_cafile": ca, "client_auth_required": True} if cert else {}
+    server, _thread = start_http_server(port, addr=host or "127.0.0.1", registry=ON.registry, **tls)
     return server.server_port

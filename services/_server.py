@@ -88,7 +88,8 @@ def add_common_flags(parser: argparse.ArgumentParser, *, default_port: int = 0,
                         help="write the bound port to this file once serving (env LOOM_PORT_FILE); the health "
                              "and token ports, if any, to the same name + .health and .token")
     parser.add_argument("--metrics-port", type=int, default=int(env_default("metrics_port", "-1")),
-                        help="serve Prometheus metrics at /metrics over HTTP on this port of --host (0: any free "
+                        help="serve Prometheus metrics at /metrics on this port of --host, over mutual TLS when the "
+                             "server has TLS, else HTTP (0: any free "
                              "one, announced in the port file + .metrics; env LOOM_METRICS_PORT; default none)")
     tls = parser.add_argument_group("security")
     tls.add_argument("--tls-cert", default=env_default("tls_cert", ""),
@@ -493,8 +494,14 @@ def observe(args: argparse.Namespace, service: str) -> int:
         return 0
     from . import _metrics
 
-    port = _metrics.start(args.metrics_port, args.host)
+    tls = bool(args.tls_cert and args.tls_key and args.tls_ca)
+    try:
+        port = _metrics.start(args.metrics_port, args.host, **(
+            {"cert": args.tls_cert, "key": args.tls_key, "ca": args.tls_ca} if tls else {}))
+    except OSError as exc:
+        raise LoomError(f"--metrics-port {args.metrics_port}: cannot serve metrics on {args.host}: {exc}") from None
     if args.port_file:
         _announce(args.port_file + ".metrics", port)
-    log.info("metrics on http://%s:%d/metrics", args.host, port)
+    log.info("metrics on %s://%s:%d/metrics%s", "https" if tls else "http", args.host, port,
+             " (mutual TLS: a certificate of the project CA)" if tls else "")
     return port

@@ -134,8 +134,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     configure_logging(args.log_level)
     if not args.model:
         parser.error("--model is required")
-    observe(args, f"loom-model-{args.name or args.model.rpartition(':')[2]}")
     try:
+        observe(args, f"loom-model-{args.name or args.model.rpartition(':')[2]}")
         options = json.loads(args.options)
         security = security_from_args(args, allow=[a.strip() for a in args.allow.split(",") if a.strip()],
                                       serves=f"the model host of {args.name or args.model}")

@@ -615,12 +615,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     configure_logging(args.log_level)
     if not args.project:
         parser.error("a project file is required")
-    observe(args, "loom-solver")
     try:
         project = load_project(args.project)
         if args.state_dir:
             project = dataclasses.replace(project, state_dir=Path(args.state_dir).resolve())
         security = server_security(args, project)
+        observe(args, "loom-solver")  # with the TLS files the project gave, for the metrics port
         check_exposure(args.host, security, args.insecure)
         engine, _ = connect(project, parse_addresses(args.model), state_dir=args.state_dir,
                             credentials=security.credentials if security else None)

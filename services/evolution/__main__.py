@@ -69,9 +69,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     configure_logging(args.log_level)
     if not args.solver:
         parser.error("--solver is required")
-    observe(args, "loom-evolution")
     try:
         security, solver_name = _security(args)
+        observe(args, "loom-evolution")  # with the TLS files the project gave, for the metrics port
         client = SolverClient(args.solver, credentials=security.credentials if security else None,
                               server_name=solver_name)
         client.wait_ready(timeout=30.0)

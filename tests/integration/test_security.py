@@ -20,6 +20,7 @@ from pathlib import Path
 import grpc
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
+from prometheus_client.parser import text_string_to_metric_families
 
 from loom import pki
 from loom._exceptions import PermissionDenied, Unauthenticated
@@ -329,3 +330,47 @@ def test_the_modbus_bridge_writes_as_its_own_identity_within_its_grant(secured) 
     finally:
         assert bridge.stop() == 0, bridge.output
     assert pki.paths(secured.security_dir, "modbus").cert.exists()
+
+
+def _scrape(port: int, context: ssl.SSLContext, server: str) -> str:
+    """GET /metrics over TLS from 127.0.0.1:``port``, the server proving it is ``server``; the body."""
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as raw, \
+            context.wrap_socket(raw, server_hostname=server) as tls:
+        tls.sendall(f"GET /metrics HTTP/1.0\r\nHost: {server}\r\n\r\n".encode())
+        reply = b""
+        while chunk := tls.recv(65536):
+            reply += chunk
+    head, _, body = reply.partition(b"\r\n\r\n")
+    assert head.split(b" ")[1] == b"200", head
+    return body.decode()
+
+
+def test_the_metrics_of_a_secured_project_are_served_over_mutual_tls_only(tmp_path: Path) -> None:
+    """Off loopback every caller has an identity: a scraper too, with a certificate of the project CA."""
+    run_dir = tmp_path / ".loom"
+    up = loom(run_dir, "up", str(PROJECT), "--state-dir", str(tmp_path / "state"), env={"LOOM_METRICS_PORT": "0"})
+    assert up.returncode == 0, up.stderr
+    try:
+        data = json.loads((run_dir / "up.json").read_text())
+        ca = data["security"]["ca"]
+        loom(run_dir, "certs", "issue", "prometheus", check=True)
+        scraper = pki.paths(data["security"]["dir"], "prometheus")
+        trusted = ssl.create_default_context(cafile=ca)
+        trusted.load_cert_chain(scraper.cert, scraper.key)
+        for name, server in (("solver", data["security"]["solver_name"]), ("pump", "pump")):
+            port = int((run_dir / "ports" / f"{name}.port.metrics").read_text())
+            families = {f.name for f in text_string_to_metric_families(_scrape(port, trusted, server))}
+            assert "loom_model_evaluation_seconds" in families, (name, families)
+            anonymous = ssl.create_default_context(cafile=ca)  # no certificate of its own
+            with pytest.raises((ssl.SSLError, ConnectionResetError, BrokenPipeError)):
+                _scrape(port, anonymous, server)
+            with socket.create_connection(("127.0.0.1", port), timeout=10) as plain:  # plain HTTP: no answer
+                plain.sendall(b"GET /metrics HTTP/1.0\r\n\r\n")
+                try:
+                    answer = plain.recv(65536)
+                except ConnectionResetError:
+                    answer = b""
+                assert not answer.startswith(b"HTTP/"), answer[:80]
+        assert "(mutual TLS: a certificate of the project CA)" in (run_dir / "logs" / "solver.log").read_text()
+    finally:
+        loom(run_dir, "down")
