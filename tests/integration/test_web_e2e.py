@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -247,23 +248,43 @@ def test_evolution_by_clicking_rank_mate_undo_commit(browser, door_web):
     renders = wait_renders(page, renders)
     assert evolution.session(session).session.head_generation == 1
     assert page.evaluate("document.body.dataset.rendered") == "1:9"
-    # commit variant 4 of generation 1: one revision, whose values are the variant's genes
+    # commit a variant of generation 1 (4 first): one revision, whose values are the variant's genes.  The
+    # session's seed is random, and a variant whose numbers pass may still not build as a solid (issue 12's
+    # note): its commit then fails cleanly, naming the model, and commits nothing; the next variant is tried.
     head = solver.head()
-    page.click(".cell[data-number='4']")
-    page.click("#commit")
-    page.wait_for_selector(f"body[data-committed='{head + 1}']", timeout=300_000)
+    seed = evolution.session(session).session.seed
+    refused = []
+    for number in (4, 1, 2, 3, 5, 6, 7, 8):
+        shown = page.locator("#messages .msg.error").count()
+        page.click(f".cell[data-number='{number}']")
+        page.click("#commit")
+        try:
+            page.wait_for_function("([committed, shown]) => document.body.dataset.committed === committed || "
+                                   "document.querySelectorAll('#messages .msg.error').length > shown",
+                                   arg=[str(head + 1), shown], timeout=120_000)
+        except Exception as exc:  # noqa: BLE001 - neither a revision nor an error: say what the page showed
+            raise AssertionError(f"seed {seed}, variant 1.{number}: no commit and no error within 120 s; the page "
+                                 f"says {page.locator('#messages .msg').all_inner_texts()}") from exc
+        if page.evaluate("document.body.dataset.committed") == str(head + 1):
+            break
+        message = page.locator("#messages .msg.error").first.inner_text()
+        assert solver.head() == head, f"variant 1.{number}'s failed commit committed something: {message}"
+        assert re.search(r"\b(form|glass|cost|ergonomics)\b", message), f"seed {seed}, 1.{number}: {message}"
+        refused.append(f"1.{number}: {message}")
+    else:
+        raise AssertionError(f"seed {seed}: no variant of generation 1 committed: {refused}")
     assert solver.head() == head + 1
-    variant = evolution.generation(session, 1).variants[3]
+    variant = evolution.generation(session, 1).variants[number - 1]
     assert variant.committed_revision == head + 1
     scale = solver.get(["form.b_pillar_scale"])["form.b_pillar_scale"]
     genes = [g.path for g in evolution.session(session).session.spec.genes]
     assert scale == pytest.approx(variant.genes[genes.index("form.b_pillar_scale")])
-    # export the selected variant (4, still selected) as a printable STL at 1:10: a download, a closed solid
+    # export the selected variant (the committed one, still selected) as a printable STL at 1:10: a download
     page.check("#export-printable")
     page.select_option("#export-scale", "1:10")
     with page.expect_download(timeout=300_000) as download:
         page.click("#export-stl")
-    assert download.value.suggested_filename == "variant-1.4.stl"
+    assert download.value.suggested_filename == f"variant-1.{number}.stl"
     import trimesh
 
     solid = trimesh.load(download.value.path(), file_type="stl")
@@ -276,6 +297,7 @@ def test_evolution_by_clicking_rank_mate_undo_commit(browser, door_web):
     assert evolution.session(session).session.head_generation == 0
     shot(page, "evolution-lineage")
     assert not errors, errors
+    assert len(refused) < 3, f"seed {seed}: {len(refused)} variants of generation 1 could not be committed: {refused}"
     page.close()
 
 
