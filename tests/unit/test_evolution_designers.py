@@ -518,18 +518,10 @@ def test_the_demo_sheet_of_the_shipped_spec_at_rate_2_5_differs_visibly_between_
 
 # -- the contract: additive fields and LockGenes ---------------------------------------------------------------------
 def test_the_contract_carries_handles_fixed_set_locks_parents_and_backoff(tmp_path):
-    import grpc
-
     from loom.evolution.v1 import evolution_pb2 as epb
     from loom.services.evolution import EvolutionServicer, SqliteSessionStore
     from loom.services.evolution._servicer import spec_from_pb, spec_to_pb
-
-    class Context:
-        def peer(self) -> str:
-            return "ipv4:127.0.0.1:1"
-
-        def abort_with_status(self, status: grpc.Status) -> None:
-            raise RuntimeError(status)
+    from tests.unit.evolution_fakes import Aborted, Context
 
     spec = form_only(GENES)
     archetype = form_only(ARCHETYPE)
@@ -545,7 +537,7 @@ def test_the_contract_carries_handles_fixed_set_locks_parents_and_backoff(tmp_pa
     locked = servicer.LockGenes(epb.LockGenesRequest(session_id=sid, lock=["beltline_wedge", "roof_crown"],
                                                      unlock=["roof_crown"]), Context()).session
     assert list(locked.locked_genes) == ["beltline_wedge"]
-    with pytest.raises(RuntimeError, match="no gene or group named 'nope'"):
+    with pytest.raises(Aborted, match="no gene or group named 'nope'"):
         servicer.LockGenes(epb.LockGenesRequest(session_id=sid, lock=["nope"]), Context())
     mated = servicer.MateVariants(epb.MateVariantsRequest(session_id=sid, parents=["3", "17"]), Context()).generation
     assert [v.variant_id for v in mated.parents] == ["1.0", "0.17"] and len(mated.variants) == 8
