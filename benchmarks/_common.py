@@ -134,6 +134,12 @@ class Children:
             started.append((pf, proc, log))
         return [self.wait_port(pf, proc, log) for pf, proc, log in started]
 
+    def otlp_sink(self) -> str:
+        """An OTLP/gRPC sink process (``_otlp_sink.py``) that counts and drops spans; its endpoint."""
+        port_file = self.port_file("otlp-sink")
+        proc, log = self.spawn([PYTHON, str(HERE / "_otlp_sink.py"), str(port_file)], "otlp-sink")
+        return f"http://127.0.0.1:{self.wait_port(port_file, proc, log)}"
+
     def shared_host(self, names: Sequence[str], tag: str = "shared") -> dict[str, int]:
         """One process serving every name, each model on its own real model-host server; {name: port}."""
         pf = self.port_file(tag)

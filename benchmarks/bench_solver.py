@@ -256,13 +256,6 @@ def bench_hop(quick: bool, profile: bool) -> None:
 
 
 # -- 4. tracing on vs off, in one run ------------------------------------------------------------------------------
-def start_sink(kids: C.Children) -> str:
-    """An OTLP/gRPC sink process that counts and drops spans; its endpoint."""
-    port_file = kids.port_file("otlp-sink")
-    proc, log = kids.spawn([sys.executable, str(C.HERE / "_otlp_sink.py"), str(port_file)], "otlp-sink")
-    return f"http://127.0.0.1:{kids.wait_port(port_file, proc, log)}"
-
-
 def bench_tracing(quick: bool) -> None:
     ns = [1, 4] if quick else [1, 10]
     nmax = max(ns)
@@ -272,7 +265,7 @@ def bench_tracing(quick: bool) -> None:
     clients: dict[tuple[str, int], SolverClient] = {}
     try:
         t0 = time.perf_counter()
-        endpoint = start_sink(kids)
+        endpoint = kids.otlp_sink()
         envs = {"off": {"OTEL_EXPORTER_OTLP_ENDPOINT": "", "OTEL_EXPORTER_OTLP_TRACES_ENDPOINT": "",
                         "OTEL_TRACES_EXPORTER": ""},
                 "on": {"OTEL_EXPORTER_OTLP_ENDPOINT": endpoint, "OTEL_EXPORTER_OTLP_INSECURE": "true",
@@ -658,15 +651,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.tracing:
         import os
 
-        children = C.Children()
-        port_file = children.port_file("otlp-sink")
-        proc, log = children.spawn([sys.executable, str(Path(__file__).resolve().parent / "_otlp_sink.py"),
-                                    str(port_file)], "otlp-sink")
-        sink = (children, proc, log)
-        deadline = time.monotonic() + 60
-        while not port_file.exists() and time.monotonic() < deadline and proc.poll() is None:
-            time.sleep(0.05)
-        os.environ["OTEL_EXPORTER_OTLP_ENDPOINT"] = f"http://127.0.0.1:{port_file.read_text().strip()}"
+        sink = C.Children()
+        os.environ["OTEL_EXPORTER_OTLP_ENDPOINT"] = sink.otlp_sink()
         os.environ["OTEL_EXPORTER_OTLP_INSECURE"] = "true"
         print(f"tracing on: spans to the OTLP sink at {os.environ['OTEL_EXPORTER_OTLP_ENDPOINT']}", flush=True)
     which = args.only or ["hop", "scale", "loops", "tracing"]
@@ -690,10 +676,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps({"rows": ROWS, "loops": loops}, indent=2, default=str))
     if sink is not None:
-        children, proc, log = sink
-        proc.terminate()
-        proc.wait(timeout=30)
-        print(log.read_text().strip())
+        sink.stop()  # the sink says how many spans it received as it stops
+        print((sink.dir / "otlp-sink.log").read_text().strip())
     return 0
 
 

@@ -133,12 +133,7 @@ def bench_send(rounds: int) -> None:
 
     children = C.Children()
     try:
-        port_file = children.port_file("otlp-sink")
-        proc, log = children.spawn([sys.executable, str(C.HERE / "_otlp_sink.py"), str(port_file)], "otlp-sink")
-        deadline = time.monotonic() + 60
-        while not port_file.exists() and time.monotonic() < deadline and proc.poll() is None:
-            time.sleep(0.05)
-        endpoint = f"127.0.0.1:{port_file.read_text().strip()}"
+        endpoint = children.otlp_sink().removeprefix("http://")
         sdk = OTLPSpanExporter(endpoint=endpoint, insecure=True)
         loom_exporter = _telemetry._otlp_exporter(endpoint=endpoint, insecure=True)
         tracer = _telemetry.Tracer("loom-bench", loom_exporter, env={"OTEL_BSP_SCHEDULE_DELAY": "600000"})
