@@ -71,6 +71,14 @@ def time_calls(fn: Callable[[], object], n: int) -> list[float]:
     return out
 
 
+def progress(done: int, total: int, what: str) -> None:
+    """``what: done/total`` on one line rewritten in place on a terminal, else a line at each tenth."""
+    if sys.stdout.isatty():
+        print(f"\r{what}: {done}/{total}", end="\n" if done == total else "", flush=True)
+    elif done == total or done % max(1, total // 10) == 0:
+        print(f"{what}: {done}/{total}", flush=True)
+
+
 def fit_line(xs: Sequence[float], ys: Sequence[float]) -> tuple[float, float]:
     """(slope, intercept) of the least-squares line through (xs, ys)."""
     mx, my = statistics.fmean(xs), statistics.fmean(ys)

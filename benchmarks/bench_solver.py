@@ -13,11 +13,12 @@
 3. loops  — sweeps to converge Sellar and the pump loop to 1e-10, with and without
             Aitken, and the final error against the published / closed-form solution.
 
-4. tracing — tracing on against off in the same run (issue 10, goal: per hop within 5 %).  Two sets of the
-            hop benchmark's chains (1 and 10 models, one host process per model, a solver each), one with
-            every solver and host tracing (every span sampled, OTLP to a sink process that drops them), one
-            without; the rounds alternate which set goes first, and each round's on/off ratio is taken
-            within the round, so the machine's drift between runs does not enter it.
+4. tracing — tracing on against off in the same run (issue 10, goal: per hop within 5 %).  Three sets of
+            the hop benchmark's chains (1 and 10 models, one host process per model, a solver each): one with
+            every solver and host tracing (every span sampled, OTLP to a sink process that drops them), and
+            two without — the second is the control, whose ratio to the first shows what the method can
+            tell apart.  Single propagations of every set and chain are interleaved in a fresh random order,
+            and each round's ratios are taken within the round, so the machine's drift does not enter them.
 
 No figure is asserted: the benchmark prints ratios and the goals beside them.
 See benchmarks/README.md for what each figure includes.
@@ -34,6 +35,7 @@ import io
 import json
 import math
 import platform
+import random
 import pstats
 import sys
 import tempfile
@@ -259,15 +261,15 @@ def bench_hop(quick: bool, profile: bool) -> None:
 def bench_tracing(quick: bool) -> None:
     ns = [1, 4] if quick else [1, 10]
     nmax = max(ns)
-    rounds = 4 if quick else 16
-    k_prop = 6 if quick else 15
+    rounds = 4 if quick else 30
+    k_prop = 5 if quick else 11
     kids = C.Children()
     clients: dict[tuple[str, int], SolverClient] = {}
     try:
         t0 = time.perf_counter()
         endpoint = kids.otlp_sink()
-        envs = {"off": {"OTEL_EXPORTER_OTLP_ENDPOINT": "", "OTEL_EXPORTER_OTLP_TRACES_ENDPOINT": "",
-                        "OTEL_TRACES_EXPORTER": ""},
+        off = {"OTEL_EXPORTER_OTLP_ENDPOINT": "", "OTEL_EXPORTER_OTLP_TRACES_ENDPOINT": "", "OTEL_TRACES_EXPORTER": ""}
+        envs = {"off": off, "control": off,
                 "on": {"OTEL_EXPORTER_OTLP_ENDPOINT": endpoint, "OTEL_EXPORTER_OTLP_INSECURE": "true",
                        "OTEL_TRACES_SAMPLER": "always_on"}}
         names = [f"m{i}" for i in range(nmax)]
@@ -278,7 +280,7 @@ def bench_tracing(quick: bool) -> None:
                 project.write_text(chain_yaml(n, kids.dir / f"chain{n}-{mode}-state"))
                 port = kids.solver(project, {m: hosts[m] for m in names[:n]}, f"solver{n}-{mode}", env)
                 clients[(mode, n)] = SolverClient(f"127.0.0.1:{port}")
-        print(f"tracing: 2 × {nmax} model hosts, {len(clients)} solvers and an OTLP sink up in "
+        print(f"tracing: 3 × {nmax} model hosts, {len(clients)} solvers and an OTLP sink up in "
               f"{time.perf_counter() - t0:.1f} s", flush=True)
         counter = [0.0]
 
@@ -291,28 +293,42 @@ def bench_tracing(quick: bool) -> None:
             for _ in range(10):  # warm up every path
                 prop(client, False)
                 prop(client, True)
+        keys = [(mode, n, dry) for mode in envs for n in ns for dry in (False, True)]
+        shuffle = random.Random(10).shuffle
+        clock = time.perf_counter
         fig: dict[str, list[float]] = {}
         for r in range(rounds):
-            for mode in ("off", "on") if r % 2 == 0 else ("on", "off"):
-                for n in ns:
-                    fig.setdefault(f"{mode}c{n}", []).append(
-                        C.median(C.time_calls(lambda c=clients[(mode, n)]: prop(c, False), k_prop)))
-                    fig.setdefault(f"{mode}d{n}", []).append(
-                        C.median(C.time_calls(lambda c=clients[(mode, n)]: prop(c, True), k_prop)))
+            times: dict[tuple[str, int, bool], list[float]] = {key: [] for key in keys}
+            for _ in range(k_prop):
+                shuffle(keys)  # one propagation of each set and chain, in a fresh order
+                for mode, n, dry in keys:
+                    t1 = clock()
+                    prop(clients[(mode, n)], dry)
+                    times[(mode, n, dry)].append(clock() - t1)
+            for (mode, n, dry), seconds in times.items():
+                fig.setdefault(f"{mode}{'d' if dry else 'c'}{n}", []).append(C.median(seconds))
+            C.progress(r + 1, rounds, "tracing rounds")
 
         def slope(key: str) -> list[float]:
             return [C.fit_line(ns, [fig[f"{key}{n}"][i] for n in ns])[0] for i in range(rounds)]
 
+        def within(base: list[float], other: list[float]) -> list[float]:
+            return [b / a for a, b in zip(base, other)]
+
         for what, key in (("committed", "c"), ("dry run", "d")):
-            off, on = slope(f"off{key}"), slope(f"on{key}")
-            row("trace", f"per hop, {what}, tracing off", off)
-            row("trace", f"per hop, {what}, tracing on: ratio on / off within each round", on,
-                ratio=[b / a for a, b in zip(off, on)], goal=TRACING_GOAL)
-        off, on = [t / nmax for t in fig[f"offc{nmax}"]], [t / nmax for t in fig[f"onc{nmax}"]]
-        row("trace", f"all-in per hop, chain of {nmax} committed / {nmax}, tracing off", off)
-        row("trace", "all-in per hop, tracing on: ratio on / off within each round", on,
-            ratio=[b / a for a, b in zip(off, on)], goal=TRACING_GOAL,
-            note="every span sampled; solvers and hosts export OTLP/gRPC to a sink process")
+            base = slope(f"off{key}")
+            row("trace", f"per hop, {what}, tracing off", base)
+            row("trace", f"per hop, {what}, tracing on: ratio on / off within each round", slope(f"on{key}"),
+                ratio=within(base, slope(f"on{key}")), goal=TRACING_GOAL)
+            row("trace", f"per hop, {what}, control (off too): ratio to off", slope(f"control{key}"),
+                ratio=within(base, slope(f"control{key}")))
+        base = [t / nmax for t in fig[f"offc{nmax}"]]
+        row("trace", f"all-in per hop, chain of {nmax} committed / {nmax}, tracing off", base)
+        row("trace", "all-in per hop, tracing on: ratio on / off within each round",
+            [t / nmax for t in fig[f"onc{nmax}"]], ratio=within(base, [t / nmax for t in fig[f"onc{nmax}"]]),
+            goal=TRACING_GOAL, note="every span sampled; solvers and hosts export OTLP/gRPC to a sink process")
+        row("trace", "all-in per hop, control (off too): ratio to off", [t / nmax for t in fig[f"controlc{nmax}"]],
+            ratio=within(base, [t / nmax for t in fig[f"controlc{nmax}"]]))
     finally:
         for client in clients.values():
             client.close()

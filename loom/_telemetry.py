@@ -41,6 +41,7 @@ import logging
 import os
 import random
 import re
+import struct
 import threading
 import time
 from collections import deque
@@ -76,8 +77,11 @@ class Span:
     __slots__ = ("_token", "attributes", "end_ns", "error", "kind", "name", "parent", "sampled", "span_id",
                  "start_ns", "trace_id", "tracestate", "tracer")
 
-    def __init__(self, tracer: Tracer, name: str, trace_id: int, parent: Parent | None, sampled: bool, kind: str,
-                 attributes: dict[str, Any]) -> None:
+    #: As the parent of another span (its ``parent``, as a :class:`Parent` is for a remote one): local.
+    remote = False
+
+    def __init__(self, tracer: Tracer, name: str, trace_id: int, parent: Parent | Span | None, sampled: bool,
+                 kind: str, attributes: dict[str, Any]) -> None:
         self.tracer = tracer
         self.name = name
         self.trace_id = trace_id
@@ -207,8 +211,6 @@ class Tracer:
         new trace; by default the current span); ``kind``: internal, server or client."""
         if parent is CURRENT:
             parent = _CURRENT.get()
-        if isinstance(parent, Span):
-            parent = Parent(parent.trace_id, parent.span_id, parent.sampled, False, parent.tracestate)
         trace_id = parent.trace_id if parent is not None else (random.getrandbits(128) or 1)
         return Span(self, name, trace_id, parent, self.sampler.sampled(trace_id, parent), kind,
                     dict(attributes) if attributes else {})
@@ -408,16 +410,20 @@ def _otlp_exporter(**kwargs: Any) -> Any:
 
 
 class _OtlpEncoder:
-    """Loom's span records as one OTLP ``ExportTraceServiceRequest``, in one pass, with opentelemetry-proto's
-    generated messages: field for field what the SDK's ``encode_spans`` makes of the ``ReadableSpan``s
-    :meth:`Tracer._readable` would build (``tests/unit/test_telemetry.py`` compares the two).
+    """Loom's span records as one OTLP ``ExportTraceServiceRequest``, written in protobuf's wire format in one
+    pass: field for field, byte for byte, what the SDK's ``encode_spans`` makes of the ``ReadableSpan``s
+    :meth:`Tracer._readable` would build (``tests/unit/test_telemetry.py`` compares the two, as messages and as
+    bytes).
 
-    Most of the SDK's cost is one ``KeyValue`` and one ``AnyValue`` message made per attribute.  Here an
-    attribute whose value is a str (up to :data:`CACHED_STR` characters), an int or a bool is serialized once,
-    as a ``Span`` holding that one attribute, and kept (up to :data:`CACHE` of them; then the cache starts
-    again); a span's attributes are the concatenation of those bytes merged into the span, which is what the
-    protobuf encoding of a repeated field is.  Other values (lists, floats, None, …) are encoded each time by
-    the SDK's own attribute encoder, which also encodes the resource and the scope, once.
+    Most of the SDK's cost is one ``KeyValue`` and one ``AnyValue`` message made per attribute, and making a
+    generated ``Span`` message with its fields costs about as much again.  Here a span is the concatenation
+    of its fields' bytes, in field-number order as protobuf serializes them: the ids and the times packed
+    with ``int.to_bytes`` and :mod:`struct`, the name's field kept per name.  An attribute whose value is a str
+    (up to :data:`CACHED_STR` characters), an int or a bool is serialized once, as the ``attributes`` field
+    holding that one attribute, and kept (up to :data:`CACHE` of them; then the cache starts again): a
+    repeated field is the concatenation of its elements.  Other values (lists, floats, None, …), and the
+    resource, the scope and an exception's event, are encoded by the SDK's own encoders.  The bytes are
+    parsed once into the request the exporter sends (in C: about a tenth of what writing them costs).
     """
 
     CACHE = 4096
@@ -430,68 +436,118 @@ class _OtlpEncoder:
             _encode_resource,
         )
         from opentelemetry.proto.collector.trace.v1.trace_service_pb2 import ExportTraceServiceRequest
+        from opentelemetry.proto.common.v1.common_pb2 import InstrumentationScope
+        from opentelemetry.proto.resource.v1.resource_pb2 import Resource
         from opentelemetry.proto.trace.v1.trace_pb2 import Span as PbSpan
-        from opentelemetry.proto.trace.v1.trace_pb2 import SpanFlags, Status
+        from opentelemetry.proto.trace.v1.trace_pb2 import SpanFlags
         from opentelemetry.trace import StatusCode
 
-        self._request = ExportTraceServiceRequest
+        self._parse = ExportTraceServiceRequest.FromString
         self._attributes = _encode_attributes
         self._pb_span = PbSpan
-        self._resource = _encode_resource(resource)
-        self._resource_schema = resource.schema_url
-        self._scope = _encode_instrumentation_scope(scope)
-        self._scope_schema = scope.schema_url
-        self._kinds = {"server": PbSpan.SPAN_KIND_SERVER, "client": PbSpan.SPAN_KIND_CLIENT}
-        self._internal = PbSpan.SPAN_KIND_INTERNAL
-        self._local = SpanFlags.SPAN_FLAGS_CONTEXT_HAS_IS_REMOTE_MASK
-        self._remote = self._local | SpanFlags.SPAN_FLAGS_CONTEXT_IS_REMOTE_MASK
-        self._error = StatusCode.ERROR.value
-        self._status = Status
+        # ResourceSpans: resource (1), scope_spans (2), schema_url (3); ScopeSpans: scope (1), spans (2), schema_url (3)
+        self._resource = _field(1, Resource.SerializeToString(_encode_resource(resource)))
+        self._resource_schema = _field(3, resource.schema_url.encode()) if resource.schema_url else b""
+        self._scope = _field(1, InstrumentationScope.SerializeToString(_encode_instrumentation_scope(scope)))
+        self._scope_schema = _field(3, scope.schema_url.encode()) if scope.schema_url else b""
+        # Span: kind (6), start and end (7, 8: fixed64), status (15), flags (16: fixed32)
+        self._kinds = {kind: b"\x30" + _varint(value) for kind, value in (
+            ("server", PbSpan.SPAN_KIND_SERVER), ("client", PbSpan.SPAN_KIND_CLIENT))}
+        self._internal = b"\x30" + _varint(PbSpan.SPAN_KIND_INTERNAL)
+        local = SpanFlags.SPAN_FLAGS_CONTEXT_HAS_IS_REMOTE_MASK
+        self._local = b"\x85\x01" + _FIXED32(local)
+        self._remote = b"\x85\x01" + _FIXED32(local | SpanFlags.SPAN_FLAGS_CONTEXT_IS_REMOTE_MASK)
+        self._unset = b"\x7a\x00"  # UNSET: the SDK sends an empty status, not none
+        self._error = _varint(StatusCode.ERROR.value)
+        self._names: dict[str, bytes] = {}
         self._cache: dict[tuple[str, Any, type], bytes] = {}
 
     def request(self, spans: Iterable[Span]) -> Any:
-        request = self._request()
-        scope_spans = request.resource_spans.add(resource=self._resource, schema_url=self._resource_schema) \
-            .scope_spans.add(scope=self._scope, schema_url=self._scope_schema)
-        add = scope_spans.spans.add
-        kinds, internal, local, remote = self._kinds, self._internal, self._local, self._remote
+        return self._parse(self.serialized(spans))
+
+    def serialized(self, spans: Iterable[Span]) -> bytes:
+        """The request's bytes."""
+        out = []
+        kinds, internal, local, remote, unset = self._kinds, self._internal, self._local, self._remote, self._unset
+        names, times, ids, child_ids, mask = self._names, _TIMES, _IDS, _CHILD_IDS, _MASK64
         for k, span in enumerate(spans, start=1):
-            parent = span.parent
-            pb = add(trace_id=span.trace_id.to_bytes(16, "big"), span_id=span.span_id.to_bytes(8, "big"),
-                     trace_state=_trace_state(span.tracestate) if span.tracestate else None,
-                     parent_span_id=parent.span_id.to_bytes(8, "big") if parent is not None else None,
-                     name=span.name, kind=kinds.get(span.kind, internal), start_time_unix_nano=span.start_ns,
-                     end_time_unix_nano=span.end_ns, flags=remote if parent is not None and parent.remote else local)
-            if span.attributes:
-                pb.MergeFromString(self._encoded(span.attributes))
-            if span.error is None:
-                pb.status.SetInParent()  # UNSET: the SDK sends an empty status, not none
+            parent, trace_id = span.parent, span.trace_id
+            name = names.get(span.name)
+            if name is None:
+                if len(names) >= self.CACHE:
+                    names.clear()
+                name = names[span.name] = _field(5, span.name.encode())
+            if parent is None:
+                head = ids(0x0A, 16, trace_id >> 64, trace_id & mask, 0x12, 8, span.span_id)
             else:
-                exc = span.error
-                pb.status.code = self._error
-                pb.status.message = f"{type(exc).__name__}: {exc}"
-                pb.events.add(name="exception", time_unix_nano=span.end_ns, attributes=self._attributes(
-                    {"exception.type": type(exc).__qualname__, "exception.message": str(exc)}))
+                head = child_ids(0x0A, 16, trace_id >> 64, trace_id & mask, 0x12, 8, span.span_id, 0x22, 8,
+                                 parent.span_id)
+            if span.tracestate:  # trace_state (3) goes between span_id (2) and parent_span_id (4)
+                state = _trace_state(span.tracestate)
+                if state:
+                    head = head[:28] + _field(3, state.encode()) + head[28:]
+            body = b"".join((head, name, kinds.get(span.kind, internal), times(0x39, span.start_ns, 0x41, span.end_ns),
+                             self._encoded(span.attributes) if span.attributes else b"",
+                             unset if span.error is None else self._failure(span),
+                             remote if parent is not None and parent.remote else local))
+            out += (b"\x12", _varint(len(body)), body)
             if k % 32 == 0:
                 time.sleep(0)  # let a thread that serves calls have the interpreter between spans
-        return request
+        scope_spans = b"".join((self._scope, *out, self._scope_schema))
+        resource_spans = b"".join((self._resource, _field(2, scope_spans), self._resource_schema))
+        return _field(1, resource_spans)
+
+    def _failure(self, span: Span) -> bytes:
+        """An ended-by-exception span's events (11: the ``exception`` event) and status (15: message, ERROR)."""
+        exc = span.error
+        event = self._pb_span.Event(name="exception", time_unix_nano=span.end_ns, attributes=self._attributes(
+            {"exception.type": type(exc).__qualname__, "exception.message": str(exc)})).SerializeToString()
+        status = _field(2, f"{type(exc).__name__}: {exc}".encode()) + b"\x18" + self._error
+        return _field(11, event) + _field(15, status)
 
     def _encoded(self, attributes: dict[str, Any]) -> bytes:
         cache = self._cache
         parts = []
         for key, value in attributes.items():
-            kind = value.__class__
-            cacheable = kind is int or kind is bool or (kind is str and len(value) <= self.CACHED_STR)
-            entry = (key, value, kind)
-            part = cache.get(entry) if cacheable else None
-            if part is None:
-                part = self._pb_span(attributes=self._attributes({key: value})).SerializeToString()
-                if cacheable and part:  # (an int beyond int64 is left out, with the SDK's log line, each time)
-                    if len(cache) >= self.CACHE:
-                        cache.clear()
-                    cache[entry] = part
+            entry = (key, value, value.__class__)
+            try:
+                parts.append(cache[entry])
+                continue
+            except (KeyError, TypeError):  # not yet, or a list (unhashable): never cached
+                pass
+            kind = entry[2]
+            part = self._pb_span(attributes=self._attributes({key: value})).SerializeToString()
+            if part and (kind is int or kind is bool or (kind is str and len(value) <= self.CACHED_STR)):
+                if len(cache) >= self.CACHE:  # (an int beyond int64 is left out, with the SDK's log line, each time)
+                    cache.clear()
+                cache[entry] = part
             parts.append(part)
         return b"".join(parts)
+
+
+_FIXED32 = struct.Struct("<I").pack
+_TIMES = struct.Struct("<BQBQ").pack  # a tag and a fixed64, twice
+_IDS = struct.Struct(">BBQQBBQ").pack  # trace_id (1) and span_id (2): tag, length, the bytes
+_CHILD_IDS = struct.Struct(">BBQQBBQBBQ").pack  # and parent_span_id (4)
+
+
+def _varint(n: int) -> bytes:
+    """``n`` (≥ 0) as a protobuf varint."""
+    if n < 0x80:
+        return bytes((n,))
+    if n < 0x4000:  # a span's length: two bytes
+        return bytes((n & 0x7F | 0x80, n >> 7))
+    out = bytearray()
+    while n >= 0x80:
+        out.append((n & 0x7F) | 0x80)
+        n >>= 7
+    out.append(n)
+    return bytes(out)
+
+
+def _field(number: int, payload: bytes) -> bytes:
+    """A length-delimited field: its tag, its length, ``payload``."""
+    return _varint(number << 3 | 2) + _varint(len(payload)) + payload
 
 
 @functools.lru_cache(maxsize=64)
@@ -531,15 +587,27 @@ def extract(metadata: Iterable[tuple[str, Any]]) -> Parent | None:
             header = value
         elif key == "tracestate" and isinstance(value, str):
             state = value[:512]
-    if header is None or len(header) > 512:
+    if header is None:
+        return None
+    if len(header) == 55 and _VERSION_00.fullmatch(header):  # what every W3C tracer sends, read at once
+        trace, span = header[3:35], header[36:52]
+        if trace == _ZERO_TRACE or span == _ZERO_SPAN:
+            return None
+        return Parent(int(trace, 16), int(span, 16), header[54] in _SAMPLED, True, state)
+    if len(header) > 512:
         return None
     match = _TRACEPARENT.fullmatch(header.strip().lower())
     if match is None:
         return None
     version, trace, span, flags, rest = match.groups()
-    if version == "ff" or (version == "00" and rest) or set(trace) == {"0"} or set(span) == {"0"}:
+    if version == "ff" or (version == "00" and rest) or trace == _ZERO_TRACE or span == _ZERO_SPAN:
         return None
     return Parent(int(trace, 16), int(span, 16), bool(int(flags, 16) & 1), True, state)
+
+
+_VERSION_00 = re.compile(r"00-[0-9a-f]{32}-[0-9a-f]{16}-[0-9a-f]{2}")
+_ZERO_TRACE, _ZERO_SPAN = "0" * 32, "0" * 16
+_SAMPLED = frozenset("13579bdf")  # the flags' last hex digit when its lowest bit, sampled, is set
 
 
 def current_ids() -> tuple[str, str]:

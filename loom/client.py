@@ -25,9 +25,10 @@ from datetime import datetime
 from typing import Any
 
 import grpc
+from google.protobuf.message import DecodeError
 
 from . import _telemetry, codec
-from ._exceptions import LoomError, ModelTimeout, ModelUnavailable
+from ._exceptions import InvalidReply, LoomError, ModelTimeout, ModelUnavailable
 from ._status import from_status, to_exception
 from .codec import from_proto, to_proto
 from .credentials import Credentials
@@ -121,13 +122,30 @@ def channel(address: str, credentials: Credentials | None = None, *, server_name
 
 
 # -- models ------------------------------------------------------------------------
-def _traced_call(call: Callable, request, timeout: float | None):  # noqa: ANN001, ANN202
+#: What each model method answers, for a traced call that reads the answer's bytes itself.
+_MODEL_RESPONSES = {"DescribeModel": model_pb2.DescribeModelResponse, "EvaluateModel": model_pb2.EvaluateModelResponse}
+
+
+def _traced_call(stub, method: str, request, timeout: float | None):  # noqa: ANN001, ANN202
+    """``method`` with the trace context in its metadata and the sizes on the current span.
+
+    The sizes are those of the bytes gRPC sends and receives: the request is serialized here and the answer
+    parsed here, on a raw method of the same channel, instead of by the stub's codecs (``ByteSize`` would
+    serialize each message once more, which costs a door's meshes a copy a call).
+    """
     span = _telemetry.current()
-    response = call(request, timeout=timeout, metadata=_telemetry.inject())
-    if span is not None and span.recording:
-        span.set_attribute("loom.request_bytes", request.ByteSize())
-        span.set_attribute("loom.response_bytes", response.ByteSize())
-    return response
+    if span is None or not span.recording:
+        return getattr(stub, method)(request, timeout=timeout, metadata=_telemetry.inject())
+    raw = stub.__dict__.get(f"_loom_raw_{method}")
+    if raw is None:  # made once per channel, registered as the stub's own methods are
+        raw = stub.__dict__[f"_loom_raw_{method}"] = stub._loom_channel.unary_unary(
+            f"/loom.v1.ModelService/{method}", _registered_method=True)
+    data = request.SerializeToString()
+    answer = raw(data, timeout=timeout, metadata=_telemetry.inject())
+    attributes = span.attributes
+    attributes["loom.request_bytes"] = len(data)
+    attributes["loom.response_bytes"] = len(answer)
+    return _MODEL_RESPONSES[method].FromString(answer)
 
 
 class GrpcModelClient(ModelClient):
@@ -139,7 +157,7 @@ class GrpcModelClient(ModelClient):
         #: The solver's own certificate, with the project CA; the host must prove it is the model ``name``.
         self.credentials = credentials
         self._channel = self._connect()
-        self._stub = model_pb2_grpc.ModelServiceStub(self._channel)
+        self._stub = self._stub_of(self._channel)
         self._interface: Interface | None = None
         #: Channels watching the host for reconnection, each with the reconnections under way on it.
         self._watchers: list[tuple[grpc.Channel, list[grpc.Future]]] = []
@@ -159,8 +177,11 @@ class GrpcModelClient(ModelClient):
         stub = self._stub
         try:
             if _telemetry.TRACER is not None:  # the trace context to the host, the sizes on the evaluation's span
-                return _traced_call(getattr(stub, method), request, timeout)
+                return _traced_call(stub, method, request, timeout)
             return getattr(stub, method)(request, timeout=timeout)
+        except DecodeError as exc:  # a traced call parses the answer itself (_traced_call)
+            raise InvalidReply(self.name, f"its answer to {method} is not a {method}Response ({exc}), "
+                                          f"at {self.address}") from exc
         except grpc.RpcError as exc:
             code = exc.code()  # type: ignore[attr-defined]
             if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED):
@@ -181,7 +202,13 @@ class GrpcModelClient(ModelClient):
                     old.close()
                 self._retired = [self._channel]
                 self._channel = self._connect()
-                self._stub = model_pb2_grpc.ModelServiceStub(self._channel)
+                self._stub = self._stub_of(self._channel)
+
+    @staticmethod
+    def _stub_of(chan: grpc.Channel) -> model_pb2_grpc.ModelServiceStub:
+        stub = model_pb2_grpc.ModelServiceStub(chan)
+        stub._loom_channel = chan  # the raw methods of a traced call are made on it (_traced_call)
+        return stub
 
     def _connect(self) -> grpc.Channel:
         return channel(self.address, self.credentials, server_name=self.name if self.credentials else "",

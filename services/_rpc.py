@@ -30,19 +30,21 @@ def _internal(name: str, exc: Exception) -> LoomError:
 
 def _server_span(servicer: Any, name: str, request: Any, context: Any) -> Any:
     """A SERVER span of this call, child of the trace context the caller sent in its metadata (tracing on)."""
-    span = _telemetry.TRACER.start_span(f"{type(servicer).__name__}/{name}",
-                                        parent=_telemetry.extract(context.invocation_metadata() or ()),
+    span_name, attributes = _server_span_names(type(servicer), name, getattr(servicer, "name", ""))
+    span = _telemetry.TRACER.start_span(span_name, parent=_telemetry.extract(context.invocation_metadata() or ()),
                                         kind="server")
     if span.recording:
-        attributes = span.attributes
-        attributes["rpc.system"] = "grpc"
-        attributes["rpc.service"] = type(servicer).__name__
-        attributes["rpc.method"] = name
-        attributes["loom.request_bytes"] = request.ByteSize()
-        model = getattr(servicer, "name", "")
-        if model:
-            attributes["loom.model"] = model
+        span.attributes = {**attributes, "loom.request_bytes": request.ByteSize()}
     return span
+
+
+@functools.lru_cache(maxsize=256)
+def _server_span_names(servicer: type, method: str, model: str) -> tuple[str, dict[str, Any]]:
+    """A server span's name and the attributes that are the same at every call (never changed: copied)."""
+    attributes = {"rpc.system": "grpc", "rpc.service": servicer.__name__, "rpc.method": method}
+    if model:
+        attributes["loom.model"] = model
+    return f"{servicer.__name__}/{method}", attributes
 
 
 def _traced(method: Callable, name: str) -> Callable:

@@ -119,6 +119,10 @@ def test_a_pump_propagation_is_one_trace_across_cli_solver_and_hosts(traced_up, 
     by_id = {s.span_id: s for _, s in trace}
     hosts = [s for service, s in trace if s.name == "ModelServicer/EvaluateModel"]
     assert hosts and all(by_id[h.parent_span_id].name.startswith("loom.evaluate ") for h in hosts)
+    for h in hosts:  # the solver counts the bytes it sends and receives, the host measures the messages it got
+        sent, got = _attrs(by_id[h.parent_span_id]), _attrs(h)
+        assert (sent["loom.request_bytes"], sent["loom.response_bytes"]) == \
+            (got["loom.request_bytes"], got["loom.response_bytes"])
     # Only this one trace: every span the collector received for this propagation shares the root's trace id.
     assert _attrs(propagate)["loom.revision"] == client.head()
 

@@ -427,3 +427,16 @@ def test_a_collector_that_is_restarting_gets_the_same_request_again():
         assert receiver.calls.empty()
     finally:
         receiver.server.stop(0)
+
+
+@pytest.mark.parametrize("n", [0, 1, 127, 128, 300, 16383, 16384, 2**21 - 1, 2**21, 2**35 + 7, 2**63 - 1, 2**64 - 1])
+def test_the_wire_encoders_varints_and_fields_are_protobufs(n):
+    """The encoder writes lengths and tags itself: each as protobuf's own encoder writes it."""
+    from google.protobuf.internal import encoder as pb_encoder
+    from opentelemetry.proto.common.v1.common_pb2 import AnyValue
+
+    expected = bytearray()
+    pb_encoder._EncodeVarint(expected.extend, n)
+    assert _telemetry._varint(n) == bytes(expected)
+    payload = b"\x00" * (n % 20_000)  # a field of every length class up to three length bytes
+    assert _telemetry._field(7, payload) == AnyValue(bytes_value=payload).SerializeToString()
