@@ -44,6 +44,7 @@ import re
 import struct
 import threading
 import time
+import types
 from collections import deque
 from collections.abc import Iterable, Mapping
 from typing import Any, NamedTuple
@@ -67,6 +68,9 @@ class Parent(NamedTuple):
     tracestate: str = ""
 
 
+_NONE: Mapping[str, Any] = types.MappingProxyType({})
+
+
 class Span:
     """One operation: made by :meth:`Tracer.start_span`, ended by :meth:`end` (or by leaving its ``with``).
 
@@ -74,14 +78,14 @@ class Span:
     the JSON log lines name).  An unsampled span keeps its ids, so its children know, and is never exported.
     """
 
-    __slots__ = ("_token", "attributes", "end_ns", "error", "kind", "name", "parent", "sampled", "span_id",
+    __slots__ = ("_token", "attributes", "end_ns", "error", "fixed", "kind", "name", "parent", "sampled", "span_id",
                  "start_ns", "trace_id", "tracestate", "tracer")
 
     #: As the parent of another span (its ``parent``, as a :class:`Parent` is for a remote one): local.
     remote = False
 
     def __init__(self, tracer: Tracer, name: str, trace_id: int, parent: Parent | Span | None, sampled: bool,
-                 kind: str, attributes: dict[str, Any]) -> None:
+                 kind: str, attributes: dict[str, Any], fixed: Mapping[str, Any] = _NONE) -> None:
         self.tracer = tracer
         self.name = name
         self.trace_id = trace_id
@@ -91,6 +95,8 @@ class Span:
         self.sampled = sampled
         self.kind = kind
         self.attributes = attributes
+        #: Attributes shared with other spans, before ``attributes`` (see :meth:`Tracer.start_span`).
+        self.fixed = fixed
         self.error: BaseException | None = None
         self.start_ns = time.time_ns()
         self.end_ns = 0
@@ -102,6 +108,10 @@ class Span:
 
     def set_attribute(self, key: str, value: Any) -> None:
         self.attributes[key] = value
+
+    def all_attributes(self) -> dict[str, Any]:
+        """The shared attributes and the span's own, which win."""
+        return {**self.fixed, **self.attributes} if self.fixed else self.attributes
 
     def fail(self, exc: BaseException) -> None:
         """Mark the span as ended by ``exc`` (status ERROR and an ``exception`` event)."""
@@ -136,6 +146,14 @@ class Span:
 _CURRENT: contextvars.ContextVar[Span | None] = contextvars.ContextVar("loom_span", default=None)
 #: The default of ``parent=``: the current span.
 CURRENT: Any = object()
+
+
+def context_of(span: Span) -> contextvars.Context:
+    """A copy of the current context in which ``span`` is the current span: ``context_of(span).run(f)`` runs
+    ``f`` under it, in any thread."""
+    context = contextvars.copy_context()
+    context.run(_CURRENT.set, span)
+    return context
 
 
 def current() -> Span | None:
@@ -206,14 +224,25 @@ class Tracer:
 
     # -- making spans ----------------------------------------------------------------
     def start_span(self, name: str, *, parent: Any = CURRENT, kind: str = "internal",
-                   attributes: dict[str, Any] | None = None) -> Span:
+                   attributes: dict[str, Any] | None = None, fixed: Mapping[str, Any] | None = None) -> Span:
         """A span, child of ``parent`` (a :class:`Span`, a :class:`Parent` from :func:`extract`, None for a
-        new trace; by default the current span); ``kind``: internal, server or client."""
+        new trace; by default the current span); ``kind``: internal, server or client.
+
+        ``attributes`` are copied.  ``fixed``: attributes that many spans share (a model's name, an RPC's
+        method), kept by reference and never changed — the caller makes the mapping once; the OTLP encoder
+        writes each such mapping once too.  The span's own attributes come after them and win."""
         if parent is CURRENT:
             parent = _CURRENT.get()
         trace_id = parent.trace_id if parent is not None else (random.getrandbits(128) or 1)
         return Span(self, name, trace_id, parent, self.sampler.sampled(trace_id, parent), kind,
-                    dict(attributes) if attributes else {})
+                    dict(attributes) if attributes else {}, fixed or _NONE)
+
+    def server_span(self, name: str, metadata: Iterable[tuple[str, Any]], fixed: Mapping[str, Any]) -> Span:
+        """``start_span(name, parent=extract(metadata), kind="server", fixed=fixed)``, in fewer steps: the span
+        a server makes of every call it serves (``services/_rpc.py``)."""
+        parent = extract(metadata)
+        trace_id = parent.trace_id if parent is not None else (random.getrandbits(128) or 1)
+        return Span(self, name, trace_id, parent, self.sampler.sampled(trace_id, parent), "server", {}, fixed)
 
     #: A span made current by its ``with``: the same object (the name the SDK gives this use).
     start_as_current_span = start_span
@@ -288,7 +317,7 @@ class Tracer:
                             timestamp=span.end_ns),)
         kind = {"server": SpanKind.SERVER, "client": SpanKind.CLIENT}.get(span.kind, SpanKind.INTERNAL)
         return ReadableSpan(name=span.name, context=context, parent=parent, resource=self.resource,
-                            attributes=span.attributes, events=events, kind=kind, status=status,
+                            attributes=span.all_attributes(), events=events, kind=kind, status=status,
                             start_time=span.start_ns, end_time=span.end_ns, instrumentation_scope=self.scope)
 
     def flush(self, timeout: float = 10.0) -> bool:
@@ -460,6 +489,7 @@ class _OtlpEncoder:
         self._unset = b"\x7a\x00"  # UNSET: the SDK sends an empty status, not none
         self._error = _varint(StatusCode.ERROR.value)
         self._names: dict[str, bytes] = {}
+        self._fixed: dict[int, tuple[Mapping[str, Any], bytes]] = {}
         self._cache: dict[tuple[str, Any, type], bytes] = {}
 
     def request(self, spans: Iterable[Span]) -> Any:
@@ -487,7 +517,7 @@ class _OtlpEncoder:
                 if state:
                     head = head[:28] + _field(3, state.encode()) + head[28:]
             body = b"".join((head, name, kinds.get(span.kind, internal), times(0x39, span.start_ns, 0x41, span.end_ns),
-                             self._encoded(span.attributes) if span.attributes else b"",
+                             self._attributes_of(span) if span.attributes or span.fixed else b"",
                              unset if span.error is None else self._failure(span),
                              remote if parent is not None and parent.remote else local))
             out += (b"\x12", _varint(len(body)), body)
@@ -505,7 +535,20 @@ class _OtlpEncoder:
         status = _field(2, f"{type(exc).__name__}: {exc}".encode()) + b"\x18" + self._error
         return _field(11, event) + _field(15, status)
 
-    def _encoded(self, attributes: dict[str, Any]) -> bytes:
+    def _attributes_of(self, span: Span) -> bytes:
+        fixed = span.fixed
+        if not fixed:
+            return self._encoded(span.attributes)
+        if not fixed.keys().isdisjoint(span.attributes):  # a shared attribute set again on the span
+            return self._encoded(span.all_attributes())
+        kept = self._fixed.get(id(fixed))
+        if kept is None or kept[0] is not fixed:  # (an id may be reused once a mapping is gone: the object says)
+            if len(self._fixed) >= self.CACHE:
+                self._fixed.clear()
+            kept = self._fixed[id(fixed)] = (fixed, self._encoded(fixed))
+        return kept[1] + self._encoded(span.attributes) if span.attributes else kept[1]
+
+    def _encoded(self, attributes: Mapping[str, Any]) -> bytes:
         cache = self._cache
         parts = []
         for key, value in attributes.items():

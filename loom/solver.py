@@ -30,6 +30,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+import types
 from collections import ChainMap
 from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import ThreadPoolExecutor
@@ -90,6 +91,8 @@ class Engine:
             for model in {_split(s)[0] for s in conn.sources}:
                 self._conns_from.setdefault(model, []).append(conn)
         self._loops = [tuple(lp) for lp in project.graph.loops()]
+        #: (model, loop) -> an evaluation span's name and the attributes shared by all of them (tracing on).
+        self._evaluate_spans: dict[tuple[str, str], tuple[str, Mapping[str, Any]]] = {}
         #: model -> input -> whether some output depends on it: decides whether a changed input dirties a model.
         self._needs = {m: {s.name: bool(i.outputs_affected_by([s.name])) for s in i.inputs}
                        for m, i in project.interfaces.items()}
@@ -732,9 +735,13 @@ class _Run:
         if self.span is None:
             reply = self._call(model, inputs, asked)
         else:
-            with _telemetry.TRACER.start_span(f"loom.evaluate {model}", parent=self.span, kind="client", attributes={
-                    "loom.model": model, "loom.iteration": iteration, "loom.loop": self.loop_of.get(model, ""),
-                    "loom.cache_hit": False}):
+            key = (model, self.loop_of.get(model, ""))
+            named = engine._evaluate_spans.get(key)
+            if named is None:
+                named = engine._evaluate_spans[key] = (f"loom.evaluate {model}", types.MappingProxyType(
+                    {"loom.model": model, "loom.loop": key[1], "loom.cache_hit": False}))
+            with _telemetry.TRACER.start_span(named[0], parent=self.span, kind="client",
+                                              attributes={"loom.iteration": iteration}, fixed=named[1]):
                 reply = self._call(model, inputs, asked)
         # Whoever wrote the host, its reply is checked against the interface the project bound.
         outputs = check_reply(interface, reply, who=model, wanted=asked or ())

@@ -12,7 +12,8 @@ from __future__ import annotations
 import functools
 import inspect
 import logging
-from collections.abc import Callable
+import types
+from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 
 from loom import _telemetry
@@ -31,20 +32,19 @@ def _internal(name: str, exc: Exception) -> LoomError:
 def _server_span(servicer: Any, name: str, request: Any, context: Any) -> Any:
     """A SERVER span of this call, child of the trace context the caller sent in its metadata (tracing on)."""
     span_name, attributes = _server_span_names(type(servicer), name, getattr(servicer, "name", ""))
-    span = _telemetry.TRACER.start_span(span_name, parent=_telemetry.extract(context.invocation_metadata() or ()),
-                                        kind="server")
-    if span.recording:
-        span.attributes = {**attributes, "loom.request_bytes": request.ByteSize()}
+    span = _telemetry.TRACER.server_span(span_name, context.invocation_metadata() or (), attributes)
+    if span.sampled:
+        span.attributes["loom.request_bytes"] = request.ByteSize()
     return span
 
 
 @functools.lru_cache(maxsize=256)
-def _server_span_names(servicer: type, method: str, model: str) -> tuple[str, dict[str, Any]]:
-    """A server span's name and the attributes that are the same at every call (never changed: copied)."""
+def _server_span_names(servicer: type, method: str, model: str) -> tuple[str, Mapping[str, Any]]:
+    """A server span's name and the attributes that are the same at every call (the span's ``fixed``)."""
     attributes = {"rpc.system": "grpc", "rpc.service": servicer.__name__, "rpc.method": method}
     if model:
         attributes["loom.model"] = model
-    return f"{servicer.__name__}/{method}", attributes
+    return f"{servicer.__name__}/{method}", types.MappingProxyType(attributes)
 
 
 def _traced(method: Callable, name: str) -> Callable:
@@ -53,16 +53,15 @@ def _traced(method: Callable, name: str) -> Callable:
         @functools.wraps(method)
         def stream(self, request, context):  # noqa: ANN001, ANN202
             span = _server_span(self, name, request, context)
-            gen = method(self, request, context)
+            # Each step of the generator runs in a context of its own where the span is current, whichever
+            # thread resumes it; nothing of it is left in the thread between steps.
+            step = functools.partial(_telemetry.context_of(span).run, next, method(self, request, context))
             try:
-                while True:  # each step of the generator with the span current, whichever thread resumes it
-                    token = _telemetry._CURRENT.set(span)
+                while True:
                     try:
-                        item = next(gen)
+                        item = step()
                     except StopIteration:
                         return
-                    finally:
-                        _telemetry._CURRENT.reset(token)
                     yield item
             except BaseException as exc:
                 span.fail(exc)
@@ -73,11 +72,19 @@ def _traced(method: Callable, name: str) -> Callable:
 
     @functools.wraps(method)
     def unary(self, request, context):  # noqa: ANN001, ANN202
-        with _server_span(self, name, request, context) as span:
+        span = _server_span(self, name, request, context)
+        token = _telemetry._CURRENT.set(span)  # what `with span:` does, without its two calls
+        try:
             response = method(self, request, context)
-            if span.recording:
+            if span.sampled:
                 span.attributes["loom.response_bytes"] = response.ByteSize()
             return response
+        except BaseException as exc:
+            span.error = exc
+            raise
+        finally:
+            _telemetry._CURRENT.reset(token)
+            span.end()
     return unary
 
 

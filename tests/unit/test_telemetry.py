@@ -287,13 +287,18 @@ def some_records(tracer: _telemetry.Tracer) -> list[_telemetry.Span]:
         "loom.message": "door: pillar ×1.4", "loom.ratio": 0.25, "loom.delta": -7, "loom.big": 2**62,
         "loom.none": None, "loom.blob": b"\x00\xff", "loom.map": {"k": 1, "s": "v"}, "loom.tuple": (1.5, 2.5)})
     with root:
-        with tracer.start_span("loom.evaluate form", kind="client", attributes={
-                "loom.model": "form", "loom.iteration": 0, "loom.loop": "", "loom.cache_hit": False}) as client:
-            client.set_attribute("loom.request_bytes", 120)
-        records.append(client)
-        incoming = _telemetry.Parent(client.trace_id, client.span_id, True, True, "ven=a1,other=b2")
-        with tracer.start_span("ModelServicer/EvaluateModel", parent=incoming, kind="server", attributes={
-                "rpc.system": "grpc", "rpc.method": "EvaluateModel", "loom.model": "form"}) as server:
+        shared = {"loom.model": "form", "loom.loop": "", "loom.cache_hit": False}  # as the engine shares them
+        for iteration in range(2):
+            with tracer.start_span("loom.evaluate form", kind="client", attributes={"loom.iteration": iteration},
+                                   fixed=shared) as client:
+                client.set_attribute("loom.request_bytes", 120 + iteration)
+            records.append(client)
+        with tracer.start_span("loom.evaluate form", kind="client", fixed=shared) as again:
+            again.set_attribute("loom.loop", "form -> cost")  # a shared attribute set on the span: the span's wins
+        records.append(again)
+        with tracer.server_span("ModelServicer/EvaluateModel", [
+                ("traceparent", client.traceparent()), ("tracestate", "ven=a1,other=b2")],
+                {"rpc.system": "grpc", "rpc.method": "EvaluateModel", "loom.model": "form"}) as server:
             pass
         records.append(server)
         with pytest.raises(ValueError), tracer.start_span("loom.evaluate cost", kind="client") as failed:
@@ -333,7 +338,7 @@ def test_otlp_is_encoded_from_the_records_and_sent_as_they_say(receiver, monkeyp
     (scope_spans,) = resource_spans.scope_spans
     assert (scope_spans.scope.name, scope_spans.scope.version) == ("loom", loom.__version__)
     got = {pb.span_id: pb for pb in scope_spans.spans}
-    assert len(got) == len(records) == 4
+    assert len(got) == len(records) == 6
     kinds = {"client": PbSpan.SPAN_KIND_CLIENT, "server": PbSpan.SPAN_KIND_SERVER, "internal": PbSpan.SPAN_KIND_INTERNAL}
     for record in records:
         pb = got[record.span_id.to_bytes(8, "big")]
@@ -341,7 +346,7 @@ def test_otlp_is_encoded_from_the_records_and_sent_as_they_say(receiver, monkeyp
         assert pb.parent_span_id == (record.parent.span_id.to_bytes(8, "big") if record.parent else b"")
         assert pb.kind == kinds[record.kind]
         assert (pb.start_time_unix_nano, pb.end_time_unix_nano) == (record.start_ns, record.end_ns)
-        expected = {k: list(v) if isinstance(v, tuple) else v for k, v in record.attributes.items()}
+        expected = {k: list(v) if isinstance(v, tuple) else v for k, v in record.all_attributes().items()}
         assert attributes(pb.attributes) == expected
         remote = record.parent is not None and record.parent.remote
         assert pb.flags == 0x100 | (0x200 if remote else 0)  # SPAN_FLAGS_CONTEXT_HAS_IS_REMOTE, _IS_REMOTE
@@ -356,7 +361,9 @@ def test_otlp_is_encoded_from_the_records_and_sent_as_they_say(receiver, monkeyp
             assert attributes(event.attributes) == {"exception.type": "ValueError", "exception.message": str(record.error)}
     root = got[records[-1].span_id.to_bytes(8, "big")]
     assert attributes(root.attributes)["loom.revision"] == 4 and not root.parent_span_id
-    assert got[records[1].span_id.to_bytes(8, "big")].trace_state == "ven=a1,other=b2"
+    assert got[records[3].span_id.to_bytes(8, "big")].trace_state == "ven=a1,other=b2"
+    assert attributes(got[records[2].span_id.to_bytes(8, "big")].attributes) == {
+        "loom.model": "form", "loom.loop": "form -> cost", "loom.cache_hit": False}
 
 
 class Requests:
@@ -440,3 +447,78 @@ def test_the_wire_encoders_varints_and_fields_are_protobufs(n):
     assert _telemetry._varint(n) == bytes(expected)
     payload = b"\x00" * (n % 20_000)  # a field of every length class up to three length bytes
     assert _telemetry._field(7, payload) == AnyValue(bytes_value=payload).SerializeToString()
+
+
+class _Context:
+    """What a servicer method sees of gRPC's context: the caller's metadata."""
+
+    def __init__(self, metadata) -> None:  # noqa: ANN001
+        self.metadata = metadata
+
+    def invocation_metadata(self):  # noqa: ANN201
+        return self.metadata
+
+
+def test_a_served_call_is_a_server_span_current_in_each_step_of_its_stream_and_in_its_unary_code(spans):
+    """services/_rpc.py's wrapping: the caller's trace continued, the span current while the method's code runs
+    (a stream's steps resumed from two threads in turn), nothing of it left in the thread between steps."""
+    import threading
+
+    from loom._exceptions import LoomError
+    from loom.services._rpc import rpc
+    from loom.v1 import model_pb2
+
+    seen = []
+
+    class Servicer:
+        name = "form"
+
+        @rpc
+        def Watch(self, request, context):  # noqa: N802, ANN001, ANN202
+            for k in range(4):
+                seen.append(_telemetry.current())
+                yield model_pb2.DescribeModelResponse()
+                if k == 2 and request.outputs:
+                    raise LoomError("form.b_pillar_scale: 2.1 is above the maximum 2.0")
+
+        @rpc
+        def Evaluate(self, request, context):  # noqa: N802, ANN001, ANN202
+            seen.append(_telemetry.current())
+            return model_pb2.EvaluateModelResponse()
+
+    caller = f"00-{W3C_TRACE}-{W3C_SPAN}-01"
+    context = _Context((("traceparent", caller), ("user-agent", "grpc")))
+    steps = Servicer().Watch(model_pb2.EvaluateModelRequest(), context)
+    for k in range(5):  # four items and the end, each step from another thread than the one before
+        box = []
+        worker = threading.Thread(target=lambda: box.append(next(steps, None)))
+        worker.start()
+        worker.join()
+        assert _telemetry.current() is None  # this thread never had it
+        assert (box[0] is None) == (k == 4)
+    served = seen[0]
+    assert seen == [served] * 4 and served.kind == "server" and served.end_ns
+    assert (served.trace_id, served.parent.span_id, served.parent.remote) == (int(W3C_TRACE, 16), int(W3C_SPAN, 16), True)
+    (exported,) = [s for s in spans.get_finished_spans() if s.name == "Servicer/Watch"]
+    assert exported.attributes["loom.model"] == "form" and exported.attributes["rpc.method"] == "Watch"
+    assert exported.attributes["loom.request_bytes"] == 0
+
+    Servicer().Evaluate(model_pb2.EvaluateModelRequest(outputs=["b_pillar_scale"]), context)
+    (unary,) = [s for s in spans.get_finished_spans() if s.name == "Servicer/Evaluate"]
+    assert seen[-1].span_id == unary.context.span_id and _telemetry.current() is None
+    request_bytes = len(model_pb2.EvaluateModelRequest(outputs=["b_pillar_scale"]).SerializeToString())
+    assert unary.attributes["loom.request_bytes"] == request_bytes and unary.attributes["loom.response_bytes"] == 0
+
+    class Aborted(Exception):
+        pass
+
+    class Failing:
+        def abort_with_status(self, status):  # noqa: ANN001, ANN201
+            raise Aborted(status.details)
+
+        invocation_metadata = context.invocation_metadata
+
+    with pytest.raises(Aborted, match="above the maximum"):
+        list(Servicer().Watch(model_pb2.EvaluateModelRequest(outputs=["x"]), Failing()))
+    failed = [s for s in spans.get_finished_spans() if s.name == "Servicer/Watch"][-1]
+    assert not failed.status.is_ok and "above the maximum" in failed.status.description
