@@ -127,6 +127,12 @@ class Span:
     def traceparent(self) -> str:
         return f"00-{self.trace_id:032x}-{self.span_id:016x}-{'01' if self.sampled else '00'}"
 
+    def metadata(self) -> tuple[tuple[str, str], ...]:
+        """This span as the parent of a call: the gRPC metadata pairs (what :func:`inject` sends under it)."""
+        if self.tracestate:
+            return ("traceparent", self.traceparent()), ("tracestate", self.tracestate)
+        return (("traceparent", self.traceparent()),)
+
     def ids(self) -> tuple[str, str]:
         return f"{self.trace_id:032x}", f"{self.span_id:016x}"
 
@@ -612,11 +618,7 @@ def shutdown() -> None:
 def inject() -> tuple[tuple[str, str], ...]:
     """The current trace context as metadata pairs (empty when tracing is off or no span is current)."""
     span = _CURRENT.get() if TRACER is not None else None
-    if span is None:
-        return ()
-    if span.tracestate:
-        return ("traceparent", span.traceparent()), ("tracestate", span.tracestate)
-    return (("traceparent", span.traceparent()),)
+    return () if span is None else span.metadata()
 
 
 def extract(metadata: Iterable[tuple[str, Any]]) -> Parent | None:

@@ -141,7 +141,7 @@ def _traced_call(stub, method: str, request, timeout: float | None):  # noqa: AN
         raw = stub.__dict__[f"_loom_raw_{method}"] = stub._loom_channel.unary_unary(
             f"/loom.v1.ModelService/{method}", _registered_method=True)
     data = request.SerializeToString()
-    answer = raw(data, timeout=timeout, metadata=_telemetry.inject())
+    answer = raw(data, timeout=timeout, metadata=span.metadata())
     attributes = span.attributes
     attributes["loom.request_bytes"] = len(data)
     attributes["loom.response_bytes"] = len(answer)
