@@ -1,6 +1,6 @@
 """Solver benchmarks: every figure a ratio against a floor measured in the same run.
 
-    .venv/bin/python benchmarks/bench_solver.py            # full, about 3 minutes on 2 cores
+    .venv/bin/python benchmarks/bench_solver.py            # full, about 5 minutes on 2 cores
     .venv/bin/python benchmarks/bench_solver.py --quick    # smoke run, under 30 s
     .venv/bin/python benchmarks/bench_solver.py --only hop --profile
 
@@ -19,6 +19,8 @@
             two without — the second is the control, whose ratio to the first shows what the method can
             tell apart.  Single propagations of every set and chain are interleaved in a fresh random order,
             and each round's ratios are taken within the round, so the machine's drift does not enter them.
+            Three blocks, the sets started afresh in each, each set started first in one (the set started
+            first ran slower): the rounds of all three are pooled.
 
 No figure is asserted: the benchmark prints ratios and the goals beside them.
 See benchmarks/README.md for what each figure includes.
@@ -258,30 +260,68 @@ def bench_hop(quick: bool, profile: bool) -> None:
 
 
 # -- 4. tracing on vs off, in one run ------------------------------------------------------------------------------
+#: The order the three sets are started in, one block each: the set started first was measured 5 % slower
+#: than the others (2026-12-20), so each set starts first once and the blocks' rounds are pooled.
+TRACING_ORDERS = (("off", "control", "on"), ("on", "off", "control"), ("control", "on", "off"))
+
+
 def bench_tracing(quick: bool) -> None:
     ns = [1, 4] if quick else [1, 10]
     nmax = max(ns)
-    rounds = 4 if quick else 30
+    orders = TRACING_ORDERS[:1] if quick else TRACING_ORDERS
+    rounds = 4 if quick else 10  # per block
     k_prop = 5 if quick else 11
+    fig: dict[str, list[float]] = {}
+    for block, order in enumerate(orders):
+        tracing_block(order, ns, rounds, k_prop, fig, f"block {block + 1}/{len(orders)}")
+
+    def slope(key: str) -> list[float]:
+        return [C.fit_line(ns, [fig[f"{key}{n}"][i] for n in ns])[0] for i in range(len(fig[f"{key}{ns[0]}"]))]
+
+    def within(base: list[float], other: list[float]) -> list[float]:
+        return [b / a for a, b in zip(base, other)]
+
+    for what, key in (("committed", "c"), ("dry run", "d")):
+        base = slope(f"off{key}")
+        row("trace", f"per hop, {what}, tracing off", base)
+        row("trace", f"per hop, {what}, tracing on: ratio on / off within each round", slope(f"on{key}"),
+            ratio=within(base, slope(f"on{key}")), goal=TRACING_GOAL)
+        row("trace", f"per hop, {what}, control (off too): ratio to off", slope(f"control{key}"),
+            ratio=within(base, slope(f"control{key}")))
+    base = [t / nmax for t in fig[f"offc{nmax}"]]
+    row("trace", f"all-in per hop, chain of {nmax} committed / {nmax}, tracing off", base)
+    row("trace", "all-in per hop, tracing on: ratio on / off within each round",
+        [t / nmax for t in fig[f"onc{nmax}"]], ratio=within(base, [t / nmax for t in fig[f"onc{nmax}"]]),
+        goal=TRACING_GOAL, note="every span sampled; solvers and hosts export OTLP/gRPC to a sink process; " + (
+            f"{len(orders)} blocks, each set started first in one" if len(orders) == len(TRACING_ORDERS)
+            else "one block: a smoke run, the start order not balanced"))
+    row("trace", "all-in per hop, control (off too): ratio to off", [t / nmax for t in fig[f"controlc{nmax}"]],
+        ratio=within(base, [t / nmax for t in fig[f"controlc{nmax}"]]))
+
+
+def tracing_block(order: tuple[str, ...], ns: list[int], rounds: int, k_prop: int, fig: dict[str, list[float]],
+                  label: str) -> None:
+    """Start the three sets in ``order`` (with a sink), time ``rounds`` rounds into ``fig``, stop them."""
+    nmax = max(ns)
     kids = C.Children()
     clients: dict[tuple[str, int], SolverClient] = {}
     try:
         t0 = time.perf_counter()
         endpoint = kids.otlp_sink()
         off = {"OTEL_EXPORTER_OTLP_ENDPOINT": "", "OTEL_EXPORTER_OTLP_TRACES_ENDPOINT": "", "OTEL_TRACES_EXPORTER": ""}
-        envs = {"off": off, "control": off,
-                "on": {"OTEL_EXPORTER_OTLP_ENDPOINT": endpoint, "OTEL_EXPORTER_OTLP_INSECURE": "true",
-                       "OTEL_TRACES_SAMPLER": "always_on"}}
+        on = {"OTEL_EXPORTER_OTLP_ENDPOINT": endpoint, "OTEL_EXPORTER_OTLP_INSECURE": "true",
+              "OTEL_TRACES_SAMPLER": "always_on"}
         names = [f"m{i}" for i in range(nmax)]
-        for mode, env in envs.items():
+        for mode in order:
+            env = on if mode == "on" else off
             hosts = kids.model_hosts(names, tag=f"-{mode}", env=env)
             for n in ns:
                 project = kids.dir / f"chain{n}-{mode}.yaml"
                 project.write_text(chain_yaml(n, kids.dir / f"chain{n}-{mode}-state"))
                 port = kids.solver(project, {m: hosts[m] for m in names[:n]}, f"solver{n}-{mode}", env)
                 clients[(mode, n)] = SolverClient(f"127.0.0.1:{port}")
-        print(f"tracing: 3 × {nmax} model hosts, {len(clients)} solvers and an OTLP sink up in "
-              f"{time.perf_counter() - t0:.1f} s", flush=True)
+        print(f"tracing, {label}: 3 × {nmax} model hosts, {len(clients)} solvers and an OTLP sink up in "
+              f"{time.perf_counter() - t0:.1f} s, started in the order {', '.join(order)}", flush=True)
         counter = [0.0]
 
         def prop(client: SolverClient, dry: bool) -> None:
@@ -293,10 +333,9 @@ def bench_tracing(quick: bool) -> None:
             for _ in range(10):  # warm up every path
                 prop(client, False)
                 prop(client, True)
-        keys = [(mode, n, dry) for mode in envs for n in ns for dry in (False, True)]
-        shuffle = random.Random(10).shuffle
+        keys = [(mode, n, dry) for mode in order for n in ns for dry in (False, True)]
+        shuffle = random.Random(10 + len(fig.get("offc1", []))).shuffle
         clock = time.perf_counter
-        fig: dict[str, list[float]] = {}
         for r in range(rounds):
             times: dict[tuple[str, int, bool], list[float]] = {key: [] for key in keys}
             for _ in range(k_prop):
@@ -307,28 +346,7 @@ def bench_tracing(quick: bool) -> None:
                     times[(mode, n, dry)].append(clock() - t1)
             for (mode, n, dry), seconds in times.items():
                 fig.setdefault(f"{mode}{'d' if dry else 'c'}{n}", []).append(C.median(seconds))
-            C.progress(r + 1, rounds, "tracing rounds")
-
-        def slope(key: str) -> list[float]:
-            return [C.fit_line(ns, [fig[f"{key}{n}"][i] for n in ns])[0] for i in range(rounds)]
-
-        def within(base: list[float], other: list[float]) -> list[float]:
-            return [b / a for a, b in zip(base, other)]
-
-        for what, key in (("committed", "c"), ("dry run", "d")):
-            base = slope(f"off{key}")
-            row("trace", f"per hop, {what}, tracing off", base)
-            row("trace", f"per hop, {what}, tracing on: ratio on / off within each round", slope(f"on{key}"),
-                ratio=within(base, slope(f"on{key}")), goal=TRACING_GOAL)
-            row("trace", f"per hop, {what}, control (off too): ratio to off", slope(f"control{key}"),
-                ratio=within(base, slope(f"control{key}")))
-        base = [t / nmax for t in fig[f"offc{nmax}"]]
-        row("trace", f"all-in per hop, chain of {nmax} committed / {nmax}, tracing off", base)
-        row("trace", "all-in per hop, tracing on: ratio on / off within each round",
-            [t / nmax for t in fig[f"onc{nmax}"]], ratio=within(base, [t / nmax for t in fig[f"onc{nmax}"]]),
-            goal=TRACING_GOAL, note="every span sampled; solvers and hosts export OTLP/gRPC to a sink process")
-        row("trace", "all-in per hop, control (off too): ratio to off", [t / nmax for t in fig[f"controlc{nmax}"]],
-            ratio=within(base, [t / nmax for t in fig[f"controlc{nmax}"]]))
+            C.progress(r + 1, rounds, f"tracing, {label}, rounds")
     finally:
         for client in clients.values():
             client.close()

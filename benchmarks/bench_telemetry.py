@@ -10,7 +10,7 @@ against a floor measured in the same run.
             attributes), turned into the bytes of one OTLP ``ExportTraceServiceRequest``:
             old — the SDK's ``ReadableSpan`` built from each record, then the SDK's ``encode_spans``;
             new — ``_OtlpEncoder.request`` straight from the records (warm: its attribute cache as a running
-                  process has it; cold: the cache emptied before each batch, the worst case).
+                  process has it; cold: its caches emptied before each batch, the worst case).
             Floor: making and ending the same 512 records (``Tracer.start_span`` + ``end``), the part a hop
             pays on its own thread.  CPU time of this thread (``time.thread_time``), per span.
 2. send   — the same batch through the exporter to a sink process (``_otlp_sink.py``, OTLP/gRPC on loopback):
@@ -34,6 +34,7 @@ import platform
 import random
 import sys
 import time
+import types
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -58,20 +59,28 @@ class Keep:
         pass
 
 
+#: The attributes the spans of each model share, made once as a running solver and host make them.
+SHARED = ({model: types.MappingProxyType({"loom.model": model, "loom.loop": "", "loom.cache_hit": False})
+           for model in MODELS},
+          {model: types.MappingProxyType({"rpc.system": "grpc", "rpc.service": "ModelServicer",
+                                          "rpc.method": "EvaluateModel", "loom.model": model}) for model in MODELS})
+
+
 def hop_records(tracer: _telemetry.Tracer, rng: random.Random) -> list[_telemetry.Span]:
-    """BATCH records as hops make them: a CLIENT span of the solver, the host's SERVER span beneath it."""
+    """BATCH records as hops make them (``loom/solver.py``, ``services/_rpc.py``): a CLIENT span of the
+    solver, the host's SERVER span beneath it, each with the attributes it shares with its kind (``fixed``)."""
     records = []
     root = tracer.start_span("loom.propagate", parent=None)
+    evaluate, served = SHARED
     for k in range(BATCH // 2):
         model = MODELS[k % len(MODELS)]
-        client = tracer.start_span(f"loom.evaluate {model}", parent=root, kind="client", attributes={
-            "loom.model": model, "loom.iteration": 0, "loom.loop": "", "loom.cache_hit": False})
-        client.set_attribute("loom.request_bytes", rng.randrange(100, 200))
-        client.set_attribute("loom.response_bytes", rng.randrange(30, 60))
-        incoming = _telemetry.Parent(client.trace_id, client.span_id, True, True, "")
-        server = tracer.start_span("ModelServicer/EvaluateModel", parent=incoming, kind="server")
-        server.attributes.update({"rpc.system": "grpc", "rpc.service": "ModelServicer", "rpc.method": "EvaluateModel",
-                                  "loom.request_bytes": rng.randrange(100, 200), "loom.model": model})
+        client = tracer.start_span(f"loom.evaluate {model}", parent=root, kind="client",
+                                   attributes={"loom.iteration": 0}, fixed=evaluate[model])
+        client.attributes["loom.request_bytes"] = rng.randrange(100, 200)
+        client.attributes["loom.response_bytes"] = rng.randrange(30, 60)
+        server = tracer.server_span("ModelServicer/EvaluateModel", client.metadata(), served[model])
+        server.attributes["loom.request_bytes"] = client.attributes["loom.request_bytes"]
+        server.attributes["loom.response_bytes"] = client.attributes["loom.response_bytes"]
         server.end()
         client.end()
         records += [client, server]
@@ -107,12 +116,14 @@ def bench_export(rounds: int) -> None:
         old.append(cpu_per_span(lambda: encode_spans([tracer._readable(r) for r in made]).SerializeToString()))
         warm.append(cpu_per_span(lambda: encoder.request(made).SerializeToString()))
         encoder._cache.clear()
+        encoder._fixed.clear()
+        encoder._names.clear()
         cold.append(cpu_per_span(lambda: encoder.request(made).SerializeToString()))
     print(f"\nexport: a batch of {BATCH} hop records to OTLP bytes, {rounds} rounds, CPU of this thread")
     report([("floor: make and end the records (start_span + end)", floor),
             ("old: ReadableSpan + the SDK's encode_spans + SerializeToString", old),
             ("new: _OtlpEncoder.request + SerializeToString (warm cache)", warm),
-            ("new: the same, attribute cache emptied before the batch (cold)", cold)], floor)
+            ("new: the same, its caches emptied before the batch (cold)", cold)], floor)
     ratios = [o / w for o, w in zip(old, warm)]
     print(f"old / new (warm): median {C.median(ratios):.2f}× (spread {min(ratios):.2f}–{max(ratios):.2f}×)")
     tracer.shutdown()

@@ -522,3 +522,43 @@ def test_a_served_call_is_a_server_span_current_in_each_step_of_its_stream_and_i
         list(Servicer().Watch(model_pb2.EvaluateModelRequest(outputs=["x"]), Failing()))
     failed = [s for s in spans.get_finished_spans() if s.name == "Servicer/Watch"][-1]
     assert not failed.status.is_ok and "above the maximum" in failed.status.description
+
+
+def test_a_traced_model_call_counts_the_bytes_on_the_wire_and_names_the_model_when_they_do_not_parse(spans):
+    """Traced, the model client serializes the request and parses the answer itself (the sizes are those
+    bytes); an answer that is not an EvaluateModelResponse is the model's invalid reply, as it is untraced."""
+    from concurrent import futures
+
+    import grpc
+
+    from loom._exceptions import InvalidReply, LoomError
+    from loom.client import GrpcModelClient
+    from loom.v1 import model_pb2, parameter_pb2
+
+    answer = model_pb2.EvaluateModelResponse(outputs={"area": parameter_pb2.Value(real=1.25)})
+    replies = [answer.SerializeToString(), b"\xff\xff\xff\xff"]
+
+    def evaluate(request: bytes, context) -> bytes:  # noqa: ANN001
+        return replies.pop(0)
+
+    server = grpc.server(futures.ThreadPoolExecutor(max_workers=2))
+    server.add_generic_rpc_handlers((grpc.method_handlers_generic_handler("loom.v1.ModelService", {
+        "EvaluateModel": grpc.unary_unary_rpc_method_handler(evaluate)}),))
+    port = server.add_insecure_port("127.0.0.1:0")
+    server.start()
+    client = GrpcModelClient(f"127.0.0.1:{port}", name="form")
+    request = model_pb2.EvaluateModelRequest(outputs=["area"])
+    try:
+        with _telemetry.TRACER.start_span("loom.evaluate form", kind="client") as span:
+            assert client._call("EvaluateModel", request, 10) == answer
+        assert (span.attributes["loom.request_bytes"], span.attributes["loom.response_bytes"]) == \
+            (len(request.SerializeToString()), len(answer.SerializeToString()))
+        with _telemetry.TRACER.start_span("loom.evaluate form", kind="client"), \
+                pytest.raises(InvalidReply, match=rf"^form: its answer to EvaluateModel is not .* at 127\.0\.0\.1:{port}$"):
+            client._call("EvaluateModel", request, 10)
+        replies.append(b"\xff\xff\xff\xff")
+        with pytest.raises(LoomError, match="form"):  # untraced, gRPC's own deserializer refuses it
+            client._call("EvaluateModel", request, 10)
+    finally:
+        client.close()
+        server.stop(0)
