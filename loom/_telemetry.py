@@ -15,11 +15,12 @@ Why not the SDK's own tracer: a span of the SDK, with its context attached, the 
 extract and its span processor, costs about 70 µs on the caller's side of a hop and 100 µs on the host's
 (measured on the 2-core machine), which is more than a third of a whole model call; issue 10 asks for ≤ 5 %.
 So a span here is a small record made on the way — two ids, two clock readings, the attributes — and it is
-exported afterwards, on a thread of its own, in batches.  To OTLP a batch is encoded in one pass straight
-into opentelemetry-proto's ``ExportTraceServiceRequest`` (:class:`_OtlpEncoder`), which the SDK's own OTLP
-exporter sends (:func:`_otlp_exporter`: its ``_translate_data`` step is the only part replaced; its channel,
-TLS, headers, timeout, compression and retries are the SDK's).  Building the SDK's ``ReadableSpan`` and
-translating those took about eight times as much CPU (``benchmarks/bench_telemetry.py``); other exporters
+exported afterwards, on a thread of its own, in batches.  To OTLP a batch is written in one pass as the bytes
+of opentelemetry-proto's ``ExportTraceServiceRequest`` (:class:`_OtlpEncoder`), parsed once into that
+message, which the SDK's own OTLP exporter sends (:func:`_otlp_exporter`: its ``_translate_data`` step is the
+only part replaced; its channel, TLS, headers, timeout, compression and retries are the SDK's).  Building
+the SDK's ``ReadableSpan`` and translating those took about twelve times as much CPU
+(``benchmarks/bench_telemetry.py``); other exporters
 (console, the tests' in-memory one) still get ``ReadableSpan``.  What reaches the collector is the same: the
 same ids, parents, kinds, times, attributes, status and exception events, the resource with
 ``service.name``, the scope ``loom``.
