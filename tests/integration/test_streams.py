@@ -95,16 +95,23 @@ def test_a_watcher_that_never_reads_is_cut_off(up, monkeypatch):
         # a watcher that reads keeps up with every revision, whatever the slow one does
         reader = _watch(solver_pb2_grpc.SolverServiceStub(channel))
         seen: list[int] = []
+        progress = threading.Condition()
 
         def read() -> None:
             for r in reader:
-                seen.append(r.revision.revision)
+                with progress:
+                    seen.append(r.revision.revision)
+                    progress.notify_all()
                 if len(seen) == commits:
                     return
 
         thread = threading.Thread(target=read, daemon=True)
         thread.start()
         for i in range(commits):
+            # A reader keeps up when it reads what comes: it is never let fall more than two revisions behind
+            # (the buffer holds four), however busy the machine keeps this process's threads.
+            with progress:
+                assert progress.wait_for(lambda: len(seen) >= i - 1 or not thread.is_alive(), WATCH_DEADLINE)
             run.client.propagate({"pump.shutoff_head": 40.0 + 0.1 * (i + 1)})
         thread.join(timeout=WATCH_DEADLINE)
         assert seen == list(range(head + 1, head + commits + 1))
