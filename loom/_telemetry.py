@@ -454,7 +454,7 @@ class _OtlpEncoder:
     Most of the SDK's cost is one ``KeyValue`` and one ``AnyValue`` message made per attribute, and making a
     generated ``Span`` message with its fields costs about as much again.  Here a span is the concatenation
     of its fields' bytes, in field-number order as protobuf serializes them: the ids and the times packed
-    with ``int.to_bytes`` and :mod:`struct`, the name's field kept per name.  An attribute whose value is a str
+    with :mod:`struct`, the name's field kept per name.  An attribute whose value is a str
     (up to :data:`CACHED_STR` characters), an int or a bool is serialized once, as the ``attributes`` field
     holding that one attribute, and kept (up to :data:`CACHE` of them; then the cache starts again): a
     repeated field is the concatenation of its elements.  Other values (lists, floats, None, …), and the

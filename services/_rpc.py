@@ -72,19 +72,11 @@ def _traced(method: Callable, name: str) -> Callable:
 
     @functools.wraps(method)
     def unary(self, request, context):  # noqa: ANN001, ANN202
-        span = _server_span(self, name, request, context)
-        token = _telemetry._CURRENT.set(span)  # what `with span:` does, without its two calls
-        try:
+        with _server_span(self, name, request, context) as span:
             response = method(self, request, context)
             if span.sampled:
                 span.attributes["loom.response_bytes"] = response.ByteSize()
             return response
-        except BaseException as exc:
-            span.error = exc
-            raise
-        finally:
-            _telemetry._CURRENT.reset(token)
-            span.end()
     return unary
 
 
