@@ -79,8 +79,8 @@ class Span:
     the JSON log lines name).  An unsampled span keeps its ids, so its children know, and is never exported.
     """
 
-    __slots__ = ("_token", "attributes", "end_ns", "error", "fixed", "kind", "name", "parent", "sampled", "span_id",
-                 "start_ns", "trace_id", "tracestate", "tracer")
+    __slots__ = ("_head", "_token", "attributes", "end_ns", "error", "fixed", "kind", "name", "parent", "sampled",
+                 "span_id", "start_ns", "trace_id", "tracestate", "tracer")
 
     #: As the parent of another span (its ``parent``, as a :class:`Parent` is for a remote one): local.
     remote = False
@@ -93,6 +93,8 @@ class Span:
         self.span_id = random.getrandbits(64) or 1
         self.parent = parent
         self.tracestate = parent.tracestate if parent is not None else ""
+        #: ``traceparent``'s first part, ``00-<trace id>-``: made once a trace in a process, kept by its spans.
+        self._head = parent._head if parent is not None and not parent.remote else None
         self.sampled = sampled
         self.kind = kind
         self.attributes = attributes
@@ -126,7 +128,10 @@ class Span:
             self.tracer._ended(self)
 
     def traceparent(self) -> str:
-        return f"00-{self.trace_id:032x}-{self.span_id:016x}-{'01' if self.sampled else '00'}"
+        head = self._head
+        if head is None:
+            head = self._head = f"00-{self.trace_id:032x}-"
+        return f"{head}{self.span_id:016x}-{'01' if self.sampled else '00'}"
 
     def metadata(self) -> tuple[tuple[str, str], ...]:
         """This span as the parent of a call: the gRPC metadata pairs (what :func:`inject` sends under it)."""
@@ -135,7 +140,8 @@ class Span:
         return (("traceparent", self.traceparent()),)
 
     def ids(self) -> tuple[str, str]:
-        return f"{self.trace_id:032x}", f"{self.span_id:016x}"
+        head = self._head
+        return head[3:35] if head is not None else f"{self.trace_id:032x}", f"{self.span_id:016x}"
 
     def __enter__(self) -> Span:
         self._token = _CURRENT.set(self)
@@ -149,6 +155,53 @@ class Span:
             self._token = None
         self.end()
 
+
+class _Served(Span):
+    """The span a server makes of a call it serves, its trace context read when first needed.
+
+    On the host's side of a hop the span is made, made current and ended with nothing but two clock readings:
+    the caller's metadata is kept as gRPC gave it, and ``trace_id``, ``span_id``, ``parent``, ``sampled`` and
+    ``tracestate`` are worked out from it at their first reading — by the export thread, once the call has
+    been answered, unless the call's own code asks first (a call it makes under the span, a log line naming
+    the trace).  So the span is always queued when it ends, and the export drops it there if it is not
+    sampled.  Measured, reading the context at once cost the host about 20 µs a call on the 2-core machine.
+    """
+
+    __slots__ = ("_metadata",)
+
+    def __init__(self, tracer: Tracer, name: str, metadata: Iterable[tuple[str, Any]],
+                 fixed: Mapping[str, Any]) -> None:  # (Span.__init__ is not called: the ids come later)
+        self.tracer = tracer
+        self.name = name
+        self._metadata = metadata
+        self.kind = "server"
+        self.attributes = {}
+        self.fixed = fixed
+        self.error = None
+        self.end_ns = 0
+        self._token = None
+        self._head = None
+        self.start_ns = time.time_ns()
+
+    def __getattr__(self, key: str) -> Any:  # only for a slot not yet set: the trace context, at its first use
+        if key not in _SERVED_LATER:
+            raise AttributeError(key)
+        parent = _parent_of(self._metadata)
+        self.parent = parent
+        self.trace_id = parent.trace_id if parent is not None else (random.getrandbits(128) or 1)
+        self.span_id = random.getrandbits(64) or 1
+        self.tracestate = parent.tracestate if parent is not None else ""
+        self.sampled = self.tracer.sampler.sampled(self.trace_id, parent)
+        return getattr(self, key)
+
+    def end(self) -> None:
+        if self.end_ns:
+            return
+        self.end_ns = time.time_ns()
+        self.tracer._ended(self)  # sampled or not: the export reads the context and knows
+
+
+_SERVED_LATER = frozenset(("parent", "trace_id", "span_id", "tracestate", "sampled"))
 
 _CURRENT: contextvars.ContextVar[Span | None] = contextvars.ContextVar("loom_span", default=None)
 #: The default of ``parent=``: the current span.
@@ -245,11 +298,11 @@ class Tracer:
                     dict(attributes) if attributes else {}, fixed or _NONE)
 
     def server_span(self, name: str, metadata: Iterable[tuple[str, Any]], fixed: Mapping[str, Any]) -> Span:
-        """``start_span(name, parent=extract(metadata), kind="server", fixed=fixed)``, in fewer steps: the span
-        a server makes of every call it serves (``services/_rpc.py``)."""
-        parent = extract(metadata)
-        trace_id = parent.trace_id if parent is not None else (random.getrandbits(128) or 1)
-        return Span(self, name, trace_id, parent, self.sampler.sampled(trace_id, parent), "server", {}, fixed)
+        """``start_span(name, parent=extract(metadata), kind="server", fixed=fixed)``, with the trace context read
+        from ``metadata`` only when first needed (:class:`_Served`): the span a server makes of every call it
+        serves (``services/_rpc.py``).  Whether it is sampled is known after the call; its attributes are
+        kept either way."""
+        return _Served(self, name, metadata, fixed)
 
     #: A span made current by its ``with``: the same object (the name the SDK gives this use).
     start_as_current_span = start_span
@@ -292,6 +345,9 @@ class Tracer:
             self._idle.set()
 
     def _export(self, spans: list[Span]) -> None:
+        spans = [span for span in spans if span.sampled]  # a server's span is queued before it knows
+        if not spans:
+            return
         try:
             if self.encoder is not None:
                 payload: Any = self.encoder.request(spans)
@@ -625,8 +681,11 @@ def inject() -> tuple[tuple[str, str], ...]:
 def extract(metadata: Iterable[tuple[str, Any]]) -> Parent | None:
     """The trace context that ``metadata`` (gRPC's invocation metadata) carries, or None (none, or not valid
     W3C trace context: the call then starts a trace of its own)."""
-    if TRACER is None:
-        return None
+    return None if TRACER is None else _parent_of(metadata)
+
+
+def _parent_of(metadata: Iterable[tuple[str, Any]]) -> Parent | None:
+    """:func:`extract`, whether tracing is on or not (a :class:`_Served` span reads it after the call)."""
     header, state = None, ""
     for key, value in metadata:
         if key == "traceparent" and isinstance(value, str):

@@ -136,9 +136,9 @@ def _traced_call(stub, method: str, request, timeout: float | None):  # noqa: AN
     span = _telemetry.current()
     if span is None or not span.recording:
         return getattr(stub, method)(request, timeout=timeout, metadata=_telemetry.inject())
-    raw = stub.__dict__.get(f"_loom_raw_{method}")
+    raw = stub._loom_raw.get(method)
     if raw is None:  # made once per channel, registered as the stub's own methods are
-        raw = stub.__dict__[f"_loom_raw_{method}"] = stub._loom_channel.unary_unary(
+        raw = stub._loom_raw[method] = stub._loom_channel.unary_unary(
             f"/loom.v1.ModelService/{method}", _registered_method=True)
     data = request.SerializeToString()
     answer = raw(data, timeout=timeout, metadata=span.metadata())
@@ -207,7 +207,8 @@ class GrpcModelClient(ModelClient):
     @staticmethod
     def _stub_of(chan: grpc.Channel) -> model_pb2_grpc.ModelServiceStub:
         stub = model_pb2_grpc.ModelServiceStub(chan)
-        stub._loom_channel = chan  # the raw methods of a traced call are made on it (_traced_call)
+        stub._loom_channel = chan  # the raw methods of a traced call are made on it (_traced_call), and kept
+        stub._loom_raw = {}
         return stub
 
     def _connect(self) -> grpc.Channel:

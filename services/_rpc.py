@@ -33,8 +33,7 @@ def _server_span(servicer: Any, name: str, request: Any, context: Any) -> Any:
     """A SERVER span of this call, child of the trace context the caller sent in its metadata (tracing on)."""
     span_name, attributes = _server_span_names(type(servicer), name, getattr(servicer, "name", ""))
     span = _telemetry.TRACER.server_span(span_name, context.invocation_metadata() or (), attributes)
-    if span.sampled:
-        span.attributes["loom.request_bytes"] = request.ByteSize()
+    span.attributes["loom.request_bytes"] = request.ByteSize()  # (sampled or not: known after the call)
     return span
 
 
@@ -74,8 +73,7 @@ def _traced(method: Callable, name: str) -> Callable:
     def unary(self, request, context):  # noqa: ANN001, ANN202
         with _server_span(self, name, request, context) as span:
             response = method(self, request, context)
-            if span.sampled:
-                span.attributes["loom.response_bytes"] = response.ByteSize()
+            span.attributes["loom.response_bytes"] = response.ByteSize()
             return response
     return unary
 

@@ -151,6 +151,77 @@ def test_a_span_sends_its_own_ids_and_its_children_keep_the_trace(spans):
     assert finished["serve"].kind.name == "SERVER" and finished["serve"].end_time >= finished["child"].end_time
 
 
+class _Metadata:
+    """A caller's metadata that counts how often it is read."""
+
+    def __init__(self, *pairs: tuple[str, str]) -> None:
+        self.pairs, self.reads = pairs, 0
+
+    def __iter__(self):  # noqa: ANN204
+        self.reads += 1
+        return iter(self.pairs)
+
+
+@pytest.mark.parametrize("asked_in_the_call", [False, True])
+def test_a_server_span_reads_the_callers_context_after_the_call_unless_asked_and_the_ids_are_one(asked_in_the_call):
+    """A server's span keeps the caller's metadata and reads the trace context from it when first needed: by
+    the export thread after the call (nothing of it on the call's path), or in the call, by a child span or a
+    log line.  Either way the exported span continues the caller's trace, and what the call saw is what left."""
+    from opentelemetry.sdk.trace.export.in_memory_span_exporter import InMemorySpanExporter
+
+    exporter = InMemorySpanExporter()
+    tracer = _telemetry.Tracer("host", exporter, env={"OTEL_BSP_SCHEDULE_DELAY": "600000"})
+    _telemetry.TRACER = tracer
+    try:
+        caller = _Metadata(("traceparent", f"00-{W3C_TRACE}-{W3C_SPAN}-01"), ("tracestate", "ven=a1"),
+                           ("user-agent", "grpc-python"))
+        fixed = _telemetry.types.MappingProxyType({"rpc.method": "EvaluateModel"})
+        seen = {}
+        with tracer.server_span("ModelServicer/EvaluateModel", caller, fixed) as served:
+            if asked_in_the_call:
+                seen["ids"] = _telemetry.current_ids()
+                seen["sent"] = _telemetry.inject()
+                with tracer.start_span("child"):
+                    pass
+        assert caller.reads == (1 if asked_in_the_call else 0)  # not read on the call's path unless asked
+        assert tracer.flush()
+        assert caller.reads == 1
+    finally:
+        _telemetry.TRACER = None
+        tracer.shutdown()
+    finished = {s.name: s for s in exporter.get_finished_spans()}
+    server = finished["ModelServicer/EvaluateModel"]
+    assert server.kind.name == "SERVER" and server.attributes["rpc.method"] == "EvaluateModel"
+    assert server.context.trace_id == int(W3C_TRACE, 16) and server.context.span_id == served.span_id
+    assert server.parent.span_id == int(W3C_SPAN, 16) and server.parent.is_remote
+    assert dict(server.context.trace_state) == {"ven": "a1"}
+    assert server.start_time <= server.end_time
+    if asked_in_the_call:
+        span_hex = f"{server.context.span_id:016x}"
+        assert seen["ids"] == (W3C_TRACE, span_hex)
+        assert seen["sent"] == (("traceparent", f"00-{W3C_TRACE}-{span_hex}-01"), ("tracestate", "ven=a1"))
+        assert finished["child"].parent.span_id == server.context.span_id
+    else:
+        assert set(finished) == {"ModelServicer/EvaluateModel"}
+
+
+@pytest.mark.parametrize("metadata, exported", [
+    ((("traceparent", f"00-{W3C_TRACE}-{W3C_SPAN}-00"),), False),  # the caller did not sample it
+    ((("traceparent", "00-not-a-context"),), True),  # not W3C: a trace of its own, sampled as a root
+    ((("user-agent", "grpc-go"),), True),  # no context: a root
+])
+def test_a_server_spans_sampling_is_the_callers_or_its_own_as_a_root(spans, metadata, exported):
+    fixed = _telemetry.types.MappingProxyType({})
+    with _telemetry.TRACER.server_span("S/M", metadata, fixed) as served:
+        pass
+    got = spans.get_finished_spans()
+    assert len(got) == (1 if exported else 0)
+    if exported:
+        assert got[0].parent is None and got[0].context.trace_id == served.trace_id != int(W3C_TRACE, 16)
+    else:
+        assert served.trace_id == int(W3C_TRACE, 16) and not served.sampled
+
+
 def test_an_unsampled_parent_makes_unsampled_children_that_say_so_and_are_not_exported(spans):
     incoming = _telemetry.extract([("traceparent", f"00-{W3C_TRACE}-{W3C_SPAN}-00")])
     with _telemetry.TRACER.start_span("serve", parent=incoming) as span:
