@@ -135,9 +135,13 @@ class Span:
 
     def metadata(self) -> tuple[tuple[str, str], ...]:
         """This span as the parent of a call: the gRPC metadata pairs (what :func:`inject` sends under it)."""
+        head = self._head  # traceparent(), written out: this runs at every model call
+        if head is None:
+            head = self._head = f"00-{self.trace_id:032x}-"
+        header = f"{head}{self.span_id:016x}-{'01' if self.sampled else '00'}"
         if self.tracestate:
-            return ("traceparent", self.traceparent()), ("tracestate", self.tracestate)
-        return (("traceparent", self.traceparent()),)
+            return ("traceparent", header), ("tracestate", self.tracestate)
+        return (("traceparent", header),)
 
     def ids(self) -> tuple[str, str]:
         head = self._head
@@ -149,11 +153,14 @@ class Span:
 
     def __exit__(self, kind, exc, tb) -> None:  # noqa: ANN001
         if exc is not None:
-            self.fail(exc)
+            self.error = exc
         if self._token is not None:
             _CURRENT.reset(self._token)
             self._token = None
-        self.end()
+        if not self.end_ns:  # end(), written out (as in _Served's): this runs at every model call
+            self.end_ns = time.time_ns()
+            if self.sampled:
+                self.tracer._ended(self)
 
 
 class _Served(Span):
@@ -199,6 +206,16 @@ class _Served(Span):
             return
         self.end_ns = time.time_ns()
         self.tracer._ended(self)  # sampled or not: the export reads the context and knows
+
+    def __exit__(self, kind, exc, tb) -> None:  # noqa: ANN001
+        if exc is not None:
+            self.error = exc
+        if self._token is not None:
+            _CURRENT.reset(self._token)
+            self._token = None
+        if not self.end_ns:
+            self.end_ns = time.time_ns()
+            self.tracer._ended(self)
 
 
 _SERVED_LATER = frozenset(("parent", "trace_id", "span_id", "tracestate", "sampled"))

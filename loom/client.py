@@ -134,7 +134,7 @@ def _traced_call(stub, method: str, request, timeout: float | None):  # noqa: AN
     serialize each message once more, which costs a door's meshes a copy a call).
     """
     span = _telemetry.current()
-    if span is None or not span.recording:
+    if span is None or not span.sampled:
         return getattr(stub, method)(request, timeout=timeout, metadata=_telemetry.inject())
     raw = stub._loom_raw.get(method)
     if raw is None:  # made once per channel, registered as the stub's own methods are

@@ -46,57 +46,44 @@ def _server_span_names(servicer: type, method: str, model: str) -> tuple[str, Ma
     return f"{servicer.__name__}/{method}", types.MappingProxyType(attributes)
 
 
-def _traced(method: Callable, name: str) -> Callable:
-    """``method`` run inside a server span; the span is current while the method's code runs."""
-    if inspect.isgeneratorfunction(method):
-        @functools.wraps(method)
-        def stream(self, request, context):  # noqa: ANN001, ANN202
-            span = _server_span(self, name, request, context)
-            # Each step of the generator runs in a context of its own where the span is current, whichever
-            # thread resumes it; nothing of it is left in the thread between steps.
-            step = functools.partial(_telemetry.context_of(span).run, next, method(self, request, context))
-            try:
-                while True:
-                    try:
-                        item = step()
-                    except StopIteration:
-                        return
-                    yield item
-            except BaseException as exc:
-                span.fail(exc)
-                raise
-            finally:
-                span.end()
-        return stream
-
+def _traced_stream(method: Callable, name: str) -> Callable:
+    """The server-streaming ``method`` run inside a server span, current in each step of the stream."""
     @functools.wraps(method)
-    def unary(self, request, context):  # noqa: ANN001, ANN202
-        with _server_span(self, name, request, context) as span:
-            response = method(self, request, context)
-            span.attributes["loom.response_bytes"] = response.ByteSize()
-            return response
-    return unary
+    def stream(self, request, context):  # noqa: ANN001, ANN202
+        span = _server_span(self, name, request, context)
+        # Each step of the generator runs in a context of its own where the span is current, whichever
+        # thread resumes it; nothing of it is left in the thread between steps.
+        step = functools.partial(_telemetry.context_of(span).run, next, method(self, request, context))
+        try:
+            while True:
+                try:
+                    item = step()
+                except StopIteration:
+                    return
+                yield item
+        except BaseException as exc:
+            span.fail(exc)
+            raise
+        finally:
+            span.end()
+    return stream
 
 
 def rpc(method: F) -> F:
     """Map the exceptions of one servicer method to gRPC statuses; with tracing on, a span of each call."""
     name = method.__name__
     plain = method
-    traced: list[Callable] = []  # the traced wrapper, made at the first traced call
-
-    def tracing() -> Callable:
-        if not traced:
-            traced.append(_traced(plain, name))
-        return traced[0]
 
     if inspect.isgeneratorfunction(method):
+        traced = _traced_stream(plain, name)
+
         @functools.wraps(method)
         def stream(self, request, context):  # noqa: ANN001, ANN202
             try:
                 if _telemetry.TRACER is None:
                     yield from plain(self, request, context)
                 else:
-                    yield from tracing()(self, request, context)
+                    yield from traced(self, request, context)
             except LoomError as exc:
                 abort(context, exc)
             except Exception as exc:  # noqa: BLE001 - a bug: still a status, never a bare traceback
@@ -108,9 +95,17 @@ def rpc(method: F) -> F:
     @functools.wraps(method)
     def unary(self, request, context):  # noqa: ANN001, ANN202
         try:
-            if _telemetry.TRACER is None:
+            tracer = _telemetry.TRACER
+            if tracer is None:
                 return plain(self, request, context)
-            return tracing()(self, request, context)
+            # The call's server span, made here and not by a function of its own: a host runs this at every
+            # call it serves, where each function called on the way costs a few µs (benchmarks/README.md)
+            span_name, fixed = _server_span_names(type(self), name, getattr(self, "name", ""))
+            with tracer.server_span(span_name, context.invocation_metadata() or (), fixed) as span:
+                span.attributes["loom.request_bytes"] = request.ByteSize()  # (sampled or not: known after)
+                response = plain(self, request, context)
+                span.attributes["loom.response_bytes"] = response.ByteSize()
+                return response
         except LoomError as exc:
             abort(context, exc)
         except Exception as exc:  # noqa: BLE001

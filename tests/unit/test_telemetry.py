@@ -555,6 +555,8 @@ def test_a_served_call_is_a_server_span_current_in_each_step_of_its_stream_and_i
         @rpc
         def Evaluate(self, request, context):  # noqa: N802, ANN001, ANN202
             seen.append(_telemetry.current())
+            if request.outputs == ["x"]:
+                raise LoomError("form.b_pillar_scale: 2.2 is above the maximum 2.0")
             return model_pb2.EvaluateModelResponse()
 
     caller = f"00-{W3C_TRACE}-{W3C_SPAN}-01"
@@ -593,6 +595,11 @@ def test_a_served_call_is_a_server_span_current_in_each_step_of_its_stream_and_i
         list(Servicer().Watch(model_pb2.EvaluateModelRequest(outputs=["x"]), Failing()))
     failed = [s for s in spans.get_finished_spans() if s.name == "Servicer/Watch"][-1]
     assert not failed.status.is_ok and "above the maximum" in failed.status.description
+    with pytest.raises(Aborted, match="2.2 is above the maximum"):  # a unary call's failure: its span's too
+        Servicer().Evaluate(model_pb2.EvaluateModelRequest(outputs=["x"]), Failing())
+    failed = [s for s in spans.get_finished_spans() if s.name == "Servicer/Evaluate"][-1]
+    assert not failed.status.is_ok and "2.2 is above the maximum" in failed.status.description
+    assert "loom.response_bytes" not in failed.attributes and _telemetry.current() is None
 
 
 def test_a_traced_model_call_counts_the_bytes_on_the_wire_and_names_the_model_when_they_do_not_parse(spans):
