@@ -97,6 +97,32 @@ def fmt_spread(values: Sequence[float], scale: float = 1e3, digits: int = 3) -> 
 
 
 # -- child processes ----------------------------------------------------------------------------------------------
+def cpu_ns(pids: Sequence[int]) -> int:
+    """The CPU time, in ns, that the processes ``pids`` have run so far, all their threads (the kernel's
+    ``/proc/PID/task/TID/schedstat``, exact to the ns where ``/proc/PID/stat`` counts 10 ms ticks)."""
+    total = 0
+    for pid in pids:
+        for task in Path(f"/proc/{pid}/task").iterdir():
+            try:
+                total += int((task / "schedstat").read_text().split()[0])
+            except (FileNotFoundError, ProcessLookupError):  # a thread that has just ended
+                pass
+    return total
+
+
+def cpu_ticks() -> tuple[int, int]:
+    """(stolen, all) CPU ticks of this machine so far (``/proc/stat``): a virtual machine's "steal" is time
+    its CPUs were ready to run and the hypervisor ran something else, which slows every figure measured then."""
+    fields = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    return (fields[7] if len(fields) > 7 else 0), sum(fields[:8])
+
+
+def stolen_since(before: tuple[int, int]) -> str:
+    """The share of the CPU stolen from this machine since ``before`` (:func:`cpu_ticks`), in words."""
+    stolen, total = (b - a for a, b in zip(before, cpu_ticks()))
+    return f"{100 * stolen / total:.1f} % of the CPU time was stolen by the hypervisor" if total else ""
+
+
 class Children:
     """Child processes that write a port file once they serve; each stopped by its own pid at exit."""
 

@@ -265,10 +265,10 @@ def bench_hop(quick: bool, profile: bool) -> None:
 TRACING_ORDERS = (("off", "control", "on"), ("on", "off", "control"), ("control", "on", "off"))
 
 
-def bench_tracing(quick: bool) -> None:
+def bench_tracing(quick: bool, blocks: int = len(TRACING_ORDERS)) -> None:
     ns = [1, 4] if quick else [1, 10]
     nmax = max(ns)
-    orders = TRACING_ORDERS[:1] if quick else TRACING_ORDERS
+    orders = TRACING_ORDERS[:1] if quick else [TRACING_ORDERS[b % len(TRACING_ORDERS)] for b in range(blocks)]
     rounds = 4 if quick else 10  # per block
     k_prop = 5 if quick else 11
     fig: dict[str, list[float]] = {}
@@ -293,10 +293,24 @@ def bench_tracing(quick: bool) -> None:
     row("trace", "all-in per hop, tracing on: ratio on / off within each round",
         [t / nmax for t in fig[f"onc{nmax}"]], ratio=within(base, [t / nmax for t in fig[f"onc{nmax}"]]),
         goal=TRACING_GOAL, note="every span sampled; solvers and hosts export OTLP/gRPC to a sink process; " + (
-            f"{len(orders)} blocks, each set started first in one" if len(orders) == len(TRACING_ORDERS)
-            else "one block: a smoke run, the start order not balanced"))
+            f"{len(orders)} blocks, each set started first in as many" if len(orders) % len(TRACING_ORDERS) == 0
+            else f"{len(orders)} block(s): the start order not balanced"))
     row("trace", "all-in per hop, control (off too): ratio to off", [t / nmax for t in fig[f"controlc{nmax}"]],
         ratio=within(base, [t / nmax for t in fig[f"controlc{nmax}"]]))
+    row("trace", "CPU per hop, tracing off", fig["cpuhopoff"],
+        note=f"the CPU time of the chain of {nmax}'s solver less the chain of {min(ns)}'s, and of the hosts only "
+             f"the longer calls, every thread, over a round / the hops between them")
+    row("trace", "CPU per hop, tracing on: ratio on / off within each round", fig["cpuhopon"],
+        ratio=within(fig["cpuhopoff"], fig["cpuhopon"]), goal=TRACING_GOAL)
+    row("trace", "CPU per hop, control (off too): ratio to off", fig["cpuhopcontrol"],
+        ratio=within(fig["cpuhopoff"], fig["cpuhopcontrol"]))
+    row("trace", "CPU per model call, all-in, tracing off", fig["cpuoff"],
+        note="the CPU time of a set's hosts and solvers, every thread, over a round / its model calls")
+    row("trace", "CPU per model call, all-in, tracing on: ratio on / off within each round", fig["cpuon"],
+        ratio=within(fig["cpuoff"], fig["cpuon"]), goal=TRACING_GOAL,
+        note="with the export threads' work (the sink's own is not counted)")
+    row("trace", "CPU per model call, all-in, control (off too): ratio to off", fig["cpucontrol"],
+        ratio=within(fig["cpuoff"], fig["cpucontrol"]))
 
 
 def tracing_block(order: tuple[str, ...], ns: list[int], rounds: int, k_prop: int, fig: dict[str, list[float]],
@@ -312,14 +326,17 @@ def tracing_block(order: tuple[str, ...], ns: list[int], rounds: int, k_prop: in
         on = {"OTEL_EXPORTER_OTLP_ENDPOINT": endpoint, "OTEL_EXPORTER_OTLP_INSECURE": "true",
               "OTEL_TRACES_SAMPLER": "always_on"}
         names = [f"m{i}" for i in range(nmax)]
+        pids: dict[str, list[int]] = {}  # each set's processes: its hosts and solvers
         for mode in order:
             env = on if mode == "on" else off
+            first = len(kids.procs)
             hosts = kids.model_hosts(names, tag=f"-{mode}", env=env)
             for n in ns:
                 project = kids.dir / f"chain{n}-{mode}.yaml"
                 project.write_text(chain_yaml(n, kids.dir / f"chain{n}-{mode}-state"))
                 port = kids.solver(project, {m: hosts[m] for m in names[:n]}, f"solver{n}-{mode}", env)
                 clients[(mode, n)] = SolverClient(f"127.0.0.1:{port}")
+            pids[mode] = [proc.pid for proc in kids.procs[first:]]  # m0 … m{nmax-1}, then a solver per chain
         print(f"tracing, {label}: 3 × {nmax} model hosts, {len(clients)} solvers and an OTLP sink up in "
               f"{time.perf_counter() - t0:.1f} s, started in the order {', '.join(order)}", flush=True)
         counter = [0.0]
@@ -336,17 +353,45 @@ def tracing_block(order: tuple[str, ...], ns: list[int], rounds: int, k_prop: in
         keys = [(mode, n, dry) for mode in order for n in ns for dry in (False, True)]
         shuffle = random.Random(10 + len(fig.get("offc1", []))).shuffle
         clock = time.perf_counter
+        calls = k_prop * 2 * sum(ns)  # model calls of each set in a round: committed and dry, every chain
+        lo, hi = min(ns), nmax
+        solver = {n: nmax + k for k, n in enumerate(ns)}  # where a chain's solver is in pids[mode]
+
+        def cpu_of(mode: str) -> tuple[int, ...]:  # the whole set's CPU; that of the longest chain's own hops
+            each = [C.cpu_ns([pid]) for pid in pids[mode]]
+            return sum(each), each[solver[hi]] - each[solver[lo]] + sum(each[lo:hi])
+
         for r in range(rounds):
             times: dict[tuple[str, int, bool], list[float]] = {key: [] for key in keys}
+            cpu = {mode: cpu_of(mode) for mode in order}
             for _ in range(k_prop):
                 shuffle(keys)  # one propagation of each set and chain, in a fresh order
                 for mode, n, dry in keys:
                     t1 = clock()
                     prop(clients[(mode, n)], dry)
                     times[(mode, n, dry)].append(clock() - t1)
+            for mode in order:
+                (set_before, hops_before), (set_after, hops_after) = cpu[mode], cpu_of(mode)
+                fig.setdefault(f"cpu{mode}", []).append((set_after - set_before) / 1e9 / calls)
+                # per hop: the longest chain's solver less the shortest's, and the hosts only it calls
+                fig.setdefault(f"cpuhop{mode}", []).append(
+                    (hops_after - hops_before) / 1e9 / (2 * k_prop * (hi - lo)))
             for (mode, n, dry), seconds in times.items():
                 fig.setdefault(f"{mode}{'d' if dry else 'c'}{n}", []).append(C.median(seconds))
             C.progress(r + 1, rounds, f"tracing, {label}, rounds")
+
+        def ratios(mode: str, key: str) -> float:  # this block's median ratio of per-hop slopes to off's
+            def slope(m: str, i: int) -> float:
+                return C.fit_line(ns, [fig[f"{m}{key}{n}"][i] for n in ns])[0]
+            last = range(len(fig[f"off{key}{ns[0]}"]) - rounds, len(fig[f"off{key}{ns[0]}"]))
+            return C.median([slope(mode, i) / slope("off", i) for i in last])
+
+        def cpu(mode: str) -> float:
+            return C.median([a / b for a, b in zip(fig[f"cpuhop{mode}"][-rounds:], fig["cpuhopoff"][-rounds:])])
+
+        print(f"tracing, {label}: per hop, ratio to off — on {ratios('on', 'c'):.3f} committed, "
+              f"{ratios('on', 'd'):.3f} dry run, {cpu('on'):.3f} CPU; control {ratios('control', 'c'):.3f} "
+              f"committed, {ratios('control', 'd'):.3f} dry run, {cpu('control'):.3f} CPU", flush=True)
     finally:
         for client in clients.values():
             client.close()
@@ -677,10 +722,15 @@ def main(argv: list[str] | None = None) -> int:
                         help="run only these benchmarks (repeatable)")
     parser.add_argument("--profile", action="store_true", help="print cProfile tables of the engine's hot paths")
     parser.add_argument("--json", help="also write the figures to this file")
+    parser.add_argument("--blocks", type=int, default=len(TRACING_ORDERS), metavar="N",
+                        help=f"tracing: N blocks of rounds, the start order rotating (default {len(TRACING_ORDERS)}; "
+                             f"a multiple of {len(TRACING_ORDERS)} keeps it balanced)")
     parser.add_argument("--tracing", action="store_true",
                         help="turn OpenTelemetry tracing on in every solver and model host (OTLP over gRPC to a "
                              "sink process that counts and drops the spans), to compare with tracing off")
     args = parser.parse_args(argv)
+    if args.blocks < 1:
+        parser.error(f"--blocks {args.blocks}: at least 1")
     sink = None
     if args.tracing:
         import os
@@ -690,7 +740,7 @@ def main(argv: list[str] | None = None) -> int:
         os.environ["OTEL_EXPORTER_OTLP_INSECURE"] = "true"
         print(f"tracing on: spans to the OTLP sink at {os.environ['OTEL_EXPORTER_OTLP_ENDPOINT']}", flush=True)
     which = args.only or ["hop", "scale", "loops", "tracing"]
-    started = time.perf_counter()
+    started, ticks = time.perf_counter(), C.cpu_ticks()
     print(f"bench_solver {'--quick ' if args.quick else ''}on {platform.node()} "
           f"({platform.processor() or platform.machine()}), {__import__('os').cpu_count()} cores, "
           f"Python {platform.python_version()}, grpcio {grpc.__version__}, "
@@ -703,10 +753,11 @@ def main(argv: list[str] | None = None) -> int:
     if "loops" in which:
         loops = bench_loops(args.quick)
     if "tracing" in which:
-        bench_tracing(args.quick)
+        bench_tracing(args.quick, args.blocks)
     print_table()
     print(f"\n(ms figures: median over rounds of per-round medians; spread = min–max of the round medians; "
-          f"ratios computed per round against that round's floor)\ntotal {time.perf_counter() - started:.1f} s")
+          f"ratios computed per round against that round's floor)\ntotal {time.perf_counter() - started:.1f} s; "
+          f"{C.stolen_since(ticks)} (steal, /proc/stat)")
     if args.json:
         Path(args.json).write_text(json.dumps({"rows": ROWS, "loops": loops}, indent=2, default=str))
     if sink is not None:
