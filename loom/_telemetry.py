@@ -310,9 +310,15 @@ class Tracer:
         writes each such mapping once too.  The span's own attributes come after them and win."""
         if parent is CURRENT:
             parent = _CURRENT.get()
-        trace_id = parent.trace_id if parent is not None else (random.getrandbits(128) or 1)
-        return Span(self, name, trace_id, parent, self.sampler.sampled(trace_id, parent), kind,
-                    dict(attributes) if attributes else {}, fixed or _NONE)
+        sampler = self.sampler  # sampler.sampled(trace_id, parent), written out: a model call makes a span
+        if parent is None:
+            trace_id = random.getrandbits(128) or 1
+            sampled = (trace_id & _MASK64) < sampler.bound
+        else:
+            trace_id = parent.trace_id
+            sampled = parent.sampled if sampler.parent_based else (trace_id & _MASK64) < sampler.bound
+        return Span(self, name, trace_id, parent, sampled, kind, dict(attributes) if attributes else {},
+                    fixed or _NONE)
 
     def server_span(self, name: str, metadata: Iterable[tuple[str, Any]], fixed: Mapping[str, Any]) -> Span:
         """``start_span(name, parent=extract(metadata), kind="server", fixed=fixed)``, with the trace context read
