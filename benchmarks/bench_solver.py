@@ -19,8 +19,10 @@
             two without — the second is the control, whose ratio to the first shows what the method can
             tell apart.  Single propagations of every set and chain are interleaved in a fresh random order,
             and each round's ratios are taken within the round, so the machine's drift does not enter them.
-            Three blocks, the sets started afresh in each, each set started first in one (the set started
-            first ran slower): the rounds of all three are pooled.
+            Three blocks (``--blocks N``), the sets started afresh in each, each set started first in one
+            (the set started first ran slower): the rounds of all of them are pooled.  Beside the wall time,
+            the CPU time of each set's processes over each round (every thread, the kernel's schedstat),
+            per hop and per call; and how much CPU the hypervisor stole during the run.
 
 No figure is asserted: the benchmark prints ratios and the goals beside them.
 See benchmarks/README.md for what each figure includes.
