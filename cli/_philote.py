@@ -99,7 +99,7 @@ def _project_backend(args: argparse.Namespace):  # noqa: ANN202
 def cmd_serve(args: argparse.Namespace) -> int:
     """``loom philote serve``."""
     from loom.adapters.philote.server import DEFAULT_FD_STEP, build_server
-    from loom.services._server import is_loopback
+    from loom.services._server import is_loopback, wait_for_signals
 
     if args.project == bool(args.model):
         raise LoomError("give a MODEL to serve, or --project (not both)")
@@ -125,7 +125,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     print(f"serving Philote discipline {backend.name} ({what}: {len(backend.inputs)} inputs, "
           f"{len(backend.outputs)} outputs) on {args.host}:{served.port} "
           f"(partials: {served.servicer.partials_method})", flush=True)
-    stop.wait()
+    wait_for_signals(stop)  # (not stop.wait(): a signal that lands on a gRPC thread would never wake it)
     served.server.stop(grace=2.0).wait()
     if args.project:
         backend.client.close()

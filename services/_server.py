@@ -33,6 +33,7 @@ import ipaddress
 import json
 import logging
 import os
+import select
 import signal
 import sys
 import threading
@@ -408,6 +409,33 @@ def _announce(path: str, port: int) -> None:
     os.replace(tmp, path)
 
 
+def wait_for_signals(done: threading.Event) -> None:
+    """Block the main thread until a signal's handler sets ``done``, whichever thread the signal lands on.
+
+    Python runs a handler in the main thread, but the kernel gives a process's signal to any of its threads
+    that does not block it (gRPC's do not), and Python's own part of the handler, in that thread, only
+    marks it pending: a main thread blocked in ``Event.wait()`` is not woken, and the handler waits with it.
+    A solver once served on after the kernel's SIGTERM of its launcher's death, with nobody left to stop it.
+    That part also writes each signal's number to the wakeup fd (:func:`signal.set_wakeup_fd`), from any
+    thread: the main thread waits on that, and runs the handler when it wakes.
+    """
+    read, write = os.pipe()
+    os.set_blocking(read, False)
+    os.set_blocking(write, False)
+    previous = signal.set_wakeup_fd(write, warn_on_full_buffer=False)
+    try:
+        while not done.is_set():  # (is_set, a Python call, runs the handlers pending first)
+            select.select([read], [], [])
+            try:
+                os.read(read, 512)
+            except BlockingIOError:
+                pass
+    finally:
+        signal.set_wakeup_fd(previous)
+        os.close(read)
+        os.close(write)
+
+
 def serve_until_signalled(
     served: Served,
     *,
@@ -451,7 +479,7 @@ def serve_until_signalled(
     log.info("serving on port %d%s%s%s", port, " (mutual TLS)" if served.reloading else "",
              f", tokens on {served.token_port}" if served.token_port else "",
              f", health on {served.health_port}" if served.health_port else "")
-    stopped.wait()
+    wait_for_signals(stopped)
     served.health.enter_graceful_shutdown()
     served.stop(grace)
     if on_stop is not None:

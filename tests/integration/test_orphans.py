@@ -304,3 +304,40 @@ def test_a_server_whose_stop_hangs_exits_after_grace_and_margin_writing_every_th
     dump = log.index(f"Timeout (0:{timeout // 60:02d}:{timeout % 60:02d})!", said)
     assert "loom.server INFO stopped" in log[said:dump]  # the server stopped in its grace; the exit hung
     assert " in stuck\n" in log[dump:]  # on the evaluation's thread, which the dump names
+
+
+def _tgkill(pid: int, tid: int, signum: int) -> None:
+    """``signum`` to the one thread ``tid`` of process ``pid`` (tgkill(2): what the kernel may do of a signal
+    to the process, such as the launcher's parent-death SIGTERM, when the main thread does not take it)."""
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.syscall(234, pid, tid, signum) != 0:  # SYS_tgkill on x86-64
+        raise OSError(ctypes.get_errno(), f"tgkill({pid}, {tid}, {signum})")
+
+
+@pytest.mark.skipif(not (sys.platform.startswith("linux") and os.uname().machine == "x86_64"),
+                    reason="tgkill's syscall number is x86-64 Linux's")
+@pytest.mark.parametrize("thread", ["event_engine", "python"])
+def test_a_sigterm_that_lands_on_any_thread_of_a_server_stops_it(tmp_path: Path, thread: str):
+    """The CI failure of test_a_killed_launcher…: the kernel gave the solver's SIGTERM to one of its other
+    threads, and the main thread, blocked in Event.wait(), never ran the handler (_server.wait_for_signals)."""
+    host = supervisor.start("echo", [sys.executable, "-m", "loom.services.model_host", "--model", "testmodels:Echo",
+                                     "--name", "echo"], port_file=tmp_path / "echo.port", log=tmp_path / "echo.log",
+                            env={**os.environ, "PYTHONPATH": str(HERE)})
+    try:
+        host.wait_serving(60)
+        tasks = Path(f"/proc/{host.pid}/task")
+        others = [int(t.name) for t in tasks.iterdir()
+                  if int(t.name) != host.pid and (t / "comm").read_text().strip().startswith(thread)]
+        assert others, f"no {thread} thread in {sorted((t / 'comm').read_text().strip() for t in tasks.iterdir())}"
+        blocked = int(next(line for line in (tasks / str(others[0]) / "status").read_text().splitlines()
+                           if line.startswith("SigBlk:")).split()[1], 16)
+        assert not blocked & (1 << (signal.SIGTERM - 1))  # that thread takes SIGTERM, as the kernel may give it
+        _tgkill(host.pid, others[0], signal.SIGTERM)
+        assert host.proc.wait(timeout=60) == 0
+    finally:
+        if host.proc.poll() is None:
+            host.proc.kill()
+            host.proc.wait()
+    assert "received SIGTERM, stopping within" in host.log.read_text()
