@@ -359,13 +359,13 @@ def tracing_block(order: tuple[str, ...], ns: list[int], rounds: int, k_prop: in
         lo, hi = min(ns), nmax
         solver = {n: nmax + k for k, n in enumerate(ns)}  # where a chain's solver is in pids[mode]
 
-        def cpu_of(mode: str) -> tuple[int, ...]:  # the whole set's CPU; that of the longest chain's own hops
+        def cpu_of(mode: str) -> tuple[int, int]:  # the whole set's CPU; that of the longest chain's own hops
             each = [C.cpu_ns([pid]) for pid in pids[mode]]
             return sum(each), each[solver[hi]] - each[solver[lo]] + sum(each[lo:hi])
 
         for r in range(rounds):
             times: dict[tuple[str, int, bool], list[float]] = {key: [] for key in keys}
-            cpu = {mode: cpu_of(mode) for mode in order}
+            before = {mode: cpu_of(mode) for mode in order}
             for _ in range(k_prop):
                 shuffle(keys)  # one propagation of each set and chain, in a fresh order
                 for mode, n, dry in keys:
@@ -373,7 +373,7 @@ def tracing_block(order: tuple[str, ...], ns: list[int], rounds: int, k_prop: in
                     prop(clients[(mode, n)], dry)
                     times[(mode, n, dry)].append(clock() - t1)
             for mode in order:
-                (set_before, hops_before), (set_after, hops_after) = cpu[mode], cpu_of(mode)
+                (set_before, hops_before), (set_after, hops_after) = before[mode], cpu_of(mode)
                 fig.setdefault(f"cpu{mode}", []).append((set_after - set_before) / 1e9 / calls)
                 # per hop: the longest chain's solver less the shortest's, and the hosts only it calls
                 fig.setdefault(f"cpuhop{mode}", []).append(

@@ -84,6 +84,8 @@ class Span:
 
     #: As the parent of another span (its ``parent``, as a :class:`Parent` is for a remote one): local.
     remote = False
+    #: Queued when it ends even if not sampled: a server's span, which knows whether it is only afterwards.
+    _queued_unsampled = False
 
     def __init__(self, tracer: Tracer, name: str, trace_id: int, parent: Parent | Span | None, sampled: bool,
                  kind: str, attributes: dict[str, Any], fixed: Mapping[str, Any] = _NONE) -> None:
@@ -124,7 +126,7 @@ class Span:
         if self.end_ns:
             return
         self.end_ns = time.time_ns()
-        if self.sampled:
+        if self._queued_unsampled or self.sampled:
             self.tracer._ended(self)
 
     def traceparent(self) -> str:
@@ -135,13 +137,9 @@ class Span:
 
     def metadata(self) -> tuple[tuple[str, str], ...]:
         """This span as the parent of a call: the gRPC metadata pairs (what :func:`inject` sends under it)."""
-        head = self._head  # traceparent(), written out: this runs at every model call
-        if head is None:
-            head = self._head = f"00-{self.trace_id:032x}-"
-        header = f"{head}{self.span_id:016x}-{'01' if self.sampled else '00'}"
         if self.tracestate:
-            return ("traceparent", header), ("tracestate", self.tracestate)
-        return (("traceparent", header),)
+            return ("traceparent", self.traceparent()), ("tracestate", self.tracestate)
+        return (("traceparent", self.traceparent()),)
 
     def ids(self) -> tuple[str, str]:
         head = self._head
@@ -153,14 +151,11 @@ class Span:
 
     def __exit__(self, kind, exc, tb) -> None:  # noqa: ANN001
         if exc is not None:
-            self.error = exc
+            self.fail(exc)
         if self._token is not None:
             _CURRENT.reset(self._token)
             self._token = None
-        if not self.end_ns:  # end(), written out (as in _Served's): this runs at every model call
-            self.end_ns = time.time_ns()
-            if self.sampled:
-                self.tracer._ended(self)
+        self.end()
 
 
 class _Served(Span):
@@ -175,6 +170,8 @@ class _Served(Span):
     """
 
     __slots__ = ("_metadata",)
+
+    _queued_unsampled = True  # the export reads the context, and drops the span if it is not sampled
 
     def __init__(self, tracer: Tracer, name: str, metadata: Iterable[tuple[str, Any]],
                  fixed: Mapping[str, Any]) -> None:  # (Span.__init__ is not called: the ids come later)
@@ -200,22 +197,6 @@ class _Served(Span):
         self.tracestate = parent.tracestate if parent is not None else ""
         self.sampled = self.tracer.sampler.sampled(self.trace_id, parent)
         return getattr(self, key)
-
-    def end(self) -> None:
-        if self.end_ns:
-            return
-        self.end_ns = time.time_ns()
-        self.tracer._ended(self)  # sampled or not: the export reads the context and knows
-
-    def __exit__(self, kind, exc, tb) -> None:  # noqa: ANN001
-        if exc is not None:
-            self.error = exc
-        if self._token is not None:
-            _CURRENT.reset(self._token)
-            self._token = None
-        if not self.end_ns:
-            self.end_ns = time.time_ns()
-            self.tracer._ended(self)
 
 
 _SERVED_LATER = frozenset(("parent", "trace_id", "span_id", "tracestate", "sampled"))
@@ -310,15 +291,9 @@ class Tracer:
         writes each such mapping once too.  The span's own attributes come after them and win."""
         if parent is CURRENT:
             parent = _CURRENT.get()
-        sampler = self.sampler  # sampler.sampled(trace_id, parent), written out: a model call makes a span
-        if parent is None:
-            trace_id = random.getrandbits(128) or 1
-            sampled = (trace_id & _MASK64) < sampler.bound
-        else:
-            trace_id = parent.trace_id
-            sampled = parent.sampled if sampler.parent_based else (trace_id & _MASK64) < sampler.bound
-        return Span(self, name, trace_id, parent, sampled, kind, dict(attributes) if attributes else {},
-                    fixed or _NONE)
+        trace_id = parent.trace_id if parent is not None else (random.getrandbits(128) or 1)
+        return Span(self, name, trace_id, parent, self.sampler.sampled(trace_id, parent), kind,
+                    dict(attributes) if attributes else {}, fixed or _NONE)
 
     def server_span(self, name: str, metadata: Iterable[tuple[str, Any]], fixed: Mapping[str, Any]) -> Span:
         """``start_span(name, parent=extract(metadata), kind="server", fixed=fixed)``, with the trace context read

@@ -95,14 +95,9 @@ def rpc(method: F) -> F:
     @functools.wraps(method)
     def unary(self, request, context):  # noqa: ANN001, ANN202
         try:
-            tracer = _telemetry.TRACER
-            if tracer is None:
+            if _telemetry.TRACER is None:
                 return plain(self, request, context)
-            # The call's server span, made here and not by a function of its own: a host runs this at every
-            # call it serves, where each function called on the way costs a few µs (benchmarks/README.md)
-            span_name, fixed = _server_span_names(type(self), name, getattr(self, "name", ""))
-            with tracer.server_span(span_name, context.invocation_metadata() or (), fixed) as span:
-                span.attributes["loom.request_bytes"] = request.ByteSize()  # (sampled or not: known after)
+            with _server_span(self, name, request, context) as span:
                 response = plain(self, request, context)
                 span.attributes["loom.response_bytes"] = response.ByteSize()
                 return response
