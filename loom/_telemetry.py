@@ -201,7 +201,59 @@ class _Served(Span):
 
 _SERVED_LATER = frozenset(("parent", "trace_id", "span_id", "tracestate", "sampled"))
 
-_CURRENT: contextvars.ContextVar[Span | None] = contextvars.ContextVar("loom_span", default=None)
+
+class _Carried:
+    """The caller's trace context, current while a server serves a call that it records no span of.
+
+    That is a model host's evaluation, the hop of every propagation, unless ``LOOM_TRACE_HOST_SPANS=true``:
+    the solver's span of the same evaluation already has its model, iteration, loop, sizes and times, and the
+    model's own time from the answer (``loom.compute_seconds``).  The context still reaches the host's code:
+    a span started in the call is a child of the caller's span (:meth:`Tracer.start_span` takes
+    :attr:`parent`), a call made in it sends the caller's context on (:meth:`metadata`), and a log line
+    names the caller's trace and span (:meth:`ids`).  Nothing of it is exported.  Like a server span's, the
+    context is read from the metadata only when first needed, and then once.
+    """
+
+    __slots__ = ("_metadata", "_parent", "_token")
+
+    #: Not a span: nothing is recorded of it (a model call under it sends the context and counts no sizes).
+    recording = False
+
+    def __init__(self, metadata: Iterable[tuple[str, Any]]) -> None:
+        self._metadata = metadata
+        self._token: contextvars.Token | None = None
+
+    @property
+    def parent(self) -> Parent | None:
+        """The caller's span, None when the call came with no valid context."""
+        try:
+            return self._parent
+        except AttributeError:
+            self._parent = _parent_of(self._metadata)
+            return self._parent
+
+    def metadata(self) -> tuple[tuple[str, str], ...]:
+        """The caller's context, sent on as it came (in its W3C version-00 form)."""
+        parent = self.parent
+        if parent is None:
+            return ()
+        header = (("traceparent", f"00-{parent.trace_id:032x}-{parent.span_id:016x}-{'01' if parent.sampled else '00'}"),)
+        return (*header, ("tracestate", parent.tracestate)) if parent.tracestate else header
+
+    def ids(self) -> tuple[str, str]:
+        parent = self.parent
+        return ("", "") if parent is None else (f"{parent.trace_id:032x}", f"{parent.span_id:016x}")
+
+    def __enter__(self) -> _Carried:
+        self._token = _CURRENT.set(self)
+        return self
+
+    def __exit__(self, kind, exc, tb) -> None:  # noqa: ANN001
+        if self._token is not None:
+            _CURRENT.reset(self._token)
+            self._token = None
+
+_CURRENT: contextvars.ContextVar[Span | _Carried | None] = contextvars.ContextVar("loom_span", default=None)
 #: The default of ``parent=``: the current span.
 CURRENT: Any = object()
 
@@ -214,8 +266,9 @@ def context_of(span: Span) -> contextvars.Context:
     return context
 
 
-def current() -> Span | None:
-    """The current span (None when there is none or tracing is off)."""
+def current() -> Span | _Carried | None:
+    """The current span, or the caller's context a server carries through a call it records no span of
+    (:class:`_Carried`); None when there is none or tracing is off."""
     return _CURRENT.get()
 
 
@@ -265,6 +318,9 @@ class Tracer:
         self.encoder = _OtlpEncoder(self.resource, self.scope) if getattr(exporter, "takes_otlp_requests", False) \
             else None
         self.sampler = _Sampler(env.get("OTEL_TRACES_SAMPLER", ""), env.get("OTEL_TRACES_SAMPLER_ARG", ""))
+        #: Whether a server records a span of each hop it serves too (``@rpc(hop=True)``: a model host's
+        #: evaluations), beneath the caller's span of it; by default it only carries the caller's context.
+        self.host_spans = _env_bool(env, "LOOM_TRACE_HOST_SPANS")
         self.simple = simple
         self.delay = _env_int(env, "OTEL_BSP_SCHEDULE_DELAY", 5000) / 1000.0
         self.batch = max(1, _env_int(env, "OTEL_BSP_MAX_EXPORT_BATCH_SIZE", 512))
@@ -291,6 +347,8 @@ class Tracer:
         writes each such mapping once too.  The span's own attributes come after them and win."""
         if parent is CURRENT:
             parent = _CURRENT.get()
+        if parent.__class__ is _Carried:  # a server's call with no span of its own: the caller's span is the parent
+            parent = parent.parent
         trace_id = parent.trace_id if parent is not None else (random.getrandbits(128) or 1)
         return Span(self, name, trace_id, parent, self.sampler.sampled(trace_id, parent), kind,
                     dict(attributes) if attributes else {}, fixed or _NONE)
@@ -301,6 +359,11 @@ class Tracer:
         serves (``services/_rpc.py``).  Whether it is sampled is known after the call; its attributes are
         kept either way."""
         return _Served(self, name, metadata, fixed)
+
+    def carried(self, metadata: Iterable[tuple[str, Any]]) -> _Carried:
+        """The caller's trace context in ``metadata``, to make current (``with``) while a server serves a call
+        it records no span of: see :class:`_Carried`."""
+        return _Carried(metadata)
 
     #: A span made current by its ``with``: the same object (the name the SDK gives this use).
     start_as_current_span = start_span
@@ -418,6 +481,15 @@ def _env_int(env: Mapping[str, str], key: str, default: int) -> int:
         return int(raw)
     except ValueError:
         raise ValueError(f"{key}={raw!r}: a whole number") from None
+
+
+def _env_bool(env: Mapping[str, str], key: str) -> bool:
+    raw = env.get(key, "").strip().lower()
+    if raw in ("", "false", "0", "no", "off"):
+        return False
+    if raw in ("true", "1", "yes", "on"):
+        return True
+    raise ValueError(f"{key}={env[key]!r}: true or false")
 
 
 def wanted(env: Mapping[str, str] = os.environ) -> bool:

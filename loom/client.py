@@ -127,14 +127,15 @@ _MODEL_RESPONSES = {"DescribeModel": model_pb2.DescribeModelResponse, "EvaluateM
 
 
 def _traced_call(stub, method: str, request, timeout: float | None):  # noqa: ANN001, ANN202
-    """``method`` with the trace context in its metadata and the sizes on the current span.
+    """``method`` with the trace context in its metadata and, on the current span, the sizes and the time the
+    model says it computed (``loom.compute_seconds``, from an evaluation's answer).
 
     The sizes are those of the bytes gRPC sends and receives: the request is serialized here and the answer
     parsed here, on a raw method of the same channel, instead of by the stub's codecs (``ByteSize`` would
     serialize each message once more, which costs a door's meshes a copy a call).
     """
     span = _telemetry.current()
-    if span is None or not span.sampled:
+    if span is None or not span.recording:
         return getattr(stub, method)(request, timeout=timeout, metadata=_telemetry.inject())
     raw = stub._loom_raw.get(method)
     if raw is None:  # made once per channel, registered as the stub's own methods are
@@ -145,7 +146,11 @@ def _traced_call(stub, method: str, request, timeout: float | None):  # noqa: AN
     attributes = span.attributes
     attributes["loom.request_bytes"] = len(data)
     attributes["loom.response_bytes"] = len(answer)
-    return _MODEL_RESPONSES[method].FromString(answer)
+    reply = _MODEL_RESPONSES[method].FromString(answer)
+    if method == "EvaluateModel" and reply.HasField("compute_duration"):  # the host's own time, the rest the wire's
+        spent = reply.compute_duration
+        attributes["loom.compute_seconds"] = spent.seconds + spent.nanos * 1e-9
+    return reply
 
 
 class GrpcModelClient(ModelClient):

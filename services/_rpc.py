@@ -69,12 +69,22 @@ def _traced_stream(method: Callable, name: str) -> Callable:
     return stream
 
 
-def rpc(method: F) -> F:
-    """Map the exceptions of one servicer method to gRPC statuses; with tracing on, a span of each call."""
+def rpc(method: F | None = None, *, hop: bool = False) -> F:
+    """Map the exceptions of one servicer method to gRPC statuses; with tracing on, a span of each call.
+
+    ``hop=True`` (``@rpc(hop=True)``, a unary method): the call is the hop of a propagation, a model host's
+    evaluation, which its caller's span already records.  Traced, the call then carries the caller's context
+    (current while it runs, for its own calls and its log lines) but records a span of its own only when
+    ``LOOM_TRACE_HOST_SPANS=true`` (:class:`loom._telemetry._Carried`).
+    """
+    if method is None:
+        return functools.partial(rpc, hop=hop)  # type: ignore[return-value]
     name = method.__name__
     plain = method
 
     if inspect.isgeneratorfunction(method):
+        if hop:
+            raise TypeError(f"@rpc(hop=True) {name}: a hop is a unary call")
         traced = _traced_stream(plain, name)
 
         @functools.wraps(method)
@@ -95,8 +105,12 @@ def rpc(method: F) -> F:
     @functools.wraps(method)
     def unary(self, request, context):  # noqa: ANN001, ANN202
         try:
-            if _telemetry.TRACER is None:
+            tracer = _telemetry.TRACER
+            if tracer is None:
                 return plain(self, request, context)
+            if hop and not tracer.host_spans:
+                with tracer.carried(context.invocation_metadata() or ()):
+                    return plain(self, request, context)
             with _server_span(self, name, request, context) as span:
                 response = plain(self, request, context)
                 span.attributes["loom.response_bytes"] = response.ByteSize()

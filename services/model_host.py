@@ -84,7 +84,7 @@ class ModelServicer(model_pb2_grpc.ModelServiceServicer):
     def DescribeModel(self, request, context):  # noqa: N802, ANN001
         return model_pb2.DescribeModelResponse(interface=self._interface_pb)
 
-    @rpc
+    @rpc(hop=True)  # traced, the solver's span records it; the host's own span only if LOOM_TRACE_HOST_SPANS=true
     def EvaluateModel(self, request, context):  # noqa: N802, ANN001
         started = time.perf_counter()
         try:

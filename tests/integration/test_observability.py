@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 import urllib.request
 from concurrent import futures
 from pathlib import Path
@@ -15,7 +16,7 @@ import pytest
 from opentelemetry.proto.collector.trace.v1 import trace_service_pb2, trace_service_pb2_grpc
 from prometheus_client.parser import text_string_to_metric_families
 
-from loom.client import SolverClient
+from loom.client import GrpcModelClient, SolverClient
 
 from .conftest import EXAMPLES, _logs, loom
 
@@ -92,37 +93,49 @@ def otel_env(collector: Collector) -> dict[str, str]:
             "OTEL_BSP_SCHEDULE_DELAY": "50", "LOOM_METRICS_PORT": "0", "LOOM_LOG_FORMAT": "json"}
 
 
-def test_a_pump_propagation_is_one_trace_across_cli_solver_and_hosts(traced_up, collector):
+def test_a_pump_propagation_is_one_trace_from_the_cli_to_each_evaluation_and_the_hosts_record_none(traced_up, collector):
     env = otel_env(collector)
     run_dir, client = traced_up(EXAMPLES / "pump" / "project.yaml", env)
-    proc = loom(run_dir, "set", "pump.shutoff_head=45 m", "pipe.static_head=20 ft", env=env, check=True)
-    del proc
+    loom(run_dir, "set", "pump.shutoff_head=45 m", "pipe.static_head=20 ft", env=env, check=True)
+    propagated = time.time_ns()
+
+    # Each host's span of a DescribeModel asked now, after the propagation, leaves its export queue after
+    # anything it recorded during the propagation: once both are in, every span of theirs is.
+    status = json.loads(loom(run_dir, "status", "--json", env={}, check=True).stdout)
+    addresses = {service["name"]: service["address"] for service in status["services"]}
+    for name in ("pump", "pipe"):
+        host = GrpcModelClient(addresses[name], name=name)
+        try:
+            host.describe()
+        finally:
+            host.close()
 
     def complete(spans: list) -> bool:
         names = {s.name for _, s in spans}
+        described = {service for service, s in spans if s.name == "ModelServicer/DescribeModel" and not s.parent_span_id
+                     and s.start_time_unix_nano > propagated}
         return "loom.client.propagate" in names and "loom.propagate" in names and \
-            sum(1 for service, s in spans if s.name == "ModelServicer/EvaluateModel") >= 2
+            {"loom-model-pump", "loom-model-pipe"} <= described
     spans = collector.wait_for(complete)
     root = next(s for _, s in spans if s.name == "loom.client.propagate")
     trace = [(service, s) for service, s in spans if s.trace_id == root.trace_id]
     services = {service for service, _ in trace}
-    assert {"loom-cli", "loom-solver", "loom-model-pump", "loom-model-pipe"} <= services
+    assert services == {"loom-cli", "loom-solver"}  # the hosts carry it, recording nothing (see below)
     propagate = next(s for _, s in trace if s.name == "loom.propagate")
     evaluations = [s for _, s in trace if s.name.startswith("loom.evaluate ")]
     models = {_attrs(s)["loom.model"] for s in evaluations}
     assert models == {"pump", "pipe"}
-    for s in evaluations:  # children of the propagation, in the loop, with the sizes on the wire
+    for s in evaluations:  # children of the propagation, in the loop, with the sizes on the wire and the host's time
         a = _attrs(s)
         assert s.parent_span_id == propagate.span_id
         assert a["loom.loop"] and a["loom.iteration"] >= 1 and a["loom.request_bytes"] > 0 \
             and a["loom.response_bytes"] > 0
-    by_id = {s.span_id: s for _, s in trace}
-    hosts = [s for service, s in trace if s.name == "ModelServicer/EvaluateModel"]
-    assert hosts and all(by_id[h.parent_span_id].name.startswith("loom.evaluate ") for h in hosts)
-    for h in hosts:  # the solver counts the bytes it sends and receives, the host measures the messages it got
-        sent, got = _attrs(by_id[h.parent_span_id]), _attrs(h)
-        assert (sent["loom.request_bytes"], sent["loom.response_bytes"]) == \
-            (got["loom.request_bytes"], got["loom.response_bytes"])
+        assert 0 < a["loom.compute_seconds"] * 1e9 <= s.end_time_unix_nano - s.start_time_unix_nano
+        assert a["server.address"] == addresses[a["loom.model"]]
+    # The hosts carried the trace (their own calls and log lines would join it) but recorded no span of their
+    # evaluations: the solver's spans are those (LOOM_TRACE_HOST_SPANS=true adds them: the door's test below;
+    # a model's log line naming the trace over real gRPC: tests/unit/test_telemetry.py).
+    assert not [s for _, s in spans if s.name == "ModelServicer/EvaluateModel"]
     # Only this one trace: every span the collector received for this propagation shares the root's trace id.
     assert _attrs(propagate)["loom.revision"] == client.head()
 
@@ -177,8 +190,9 @@ def test_a_failed_propagation_is_counted_by_reason_and_its_span_says_so(traced_u
 
 def test_a_door_propagation_is_one_trace_with_a_span_per_model(traced_up, collector):
     """The door (form, two glass replicas, cost, ergonomics): `loom set form.b_pillar_scale=1.4` is one trace in
-    which each model's evaluation is a child of the propagation and each host's span a child of that evaluation."""
-    env = otel_env(collector)
+    which each model's evaluation is a child of the propagation and, with LOOM_TRACE_HOST_SPANS=true, each host's
+    span of it a child of that evaluation, in the host's own service."""
+    env = {**otel_env(collector), "LOOM_TRACE_HOST_SPANS": "true"}
     run_dir, client = traced_up(EXAMPLES / "door" / "project.yaml", env)
     loom(run_dir, "set", "form.b_pillar_scale=1.4", env=env, check=True)
     models = {"form", "glass", "cost", "ergonomics"}
@@ -201,6 +215,11 @@ def test_a_door_propagation_is_one_trace_with_a_span_per_model(traced_up, collec
         host = hosts[f"loom-model-{model}"]
         assert by_id[host.parent_span_id] is s
         assert s.start_time_unix_nano <= host.start_time_unix_nano <= host.end_time_unix_nano <= s.end_time_unix_nano
+        # the solver counts the bytes it sends and receives, the host measures the messages it got and gave
+        sent, got = _attrs(s), _attrs(host)
+        assert (sent["loom.request_bytes"], sent["loom.response_bytes"]) == \
+            (got["loom.request_bytes"], got["loom.response_bytes"])
+        assert sent["loom.compute_seconds"] * 1e9 <= host.end_time_unix_nano - host.start_time_unix_nano
     # the solver's span reaches back to the CLI's: one trace from the command to every host
     server = by_id[propagate.parent_span_id]
     assert server.name == "SolverServicer/Propagate" and server.parent_span_id == root.span_id

@@ -602,6 +602,121 @@ def test_a_served_call_is_a_server_span_current_in_each_step_of_its_stream_and_i
     assert "loom.response_bytes" not in failed.attributes and _telemetry.current() is None
 
 
+@pytest.mark.parametrize("host_spans", [False, True])
+def test_a_hop_carries_the_callers_context_and_is_a_span_of_its_own_only_if_asked(host_spans):
+    """``@rpc(hop=True)``, a model host's EvaluateModel: traced, the caller's context is current while the call
+    runs — a log line names the caller's trace, a call made in it sends the context on, a span started in it
+    continues the caller's trace — and the host records a span of the call itself only with
+    LOOM_TRACE_HOST_SPANS=true.  Without, the metadata is not even read unless the call asks."""
+    from opentelemetry.sdk.trace.export.in_memory_span_exporter import InMemorySpanExporter
+
+    from loom.services._rpc import rpc
+    from loom.v1 import model_pb2
+
+    seen: list[dict[str, Any]] = []
+
+    class Servicer:
+        name = "form"
+
+        @rpc(hop=True)
+        def EvaluateModel(self, request, context):  # noqa: N802, ANN001, ANN202
+            if request.outputs:  # asks for the context
+                with _telemetry.TRACER.start_span("inside") as inside:
+                    pass
+                seen.append({"ids": _telemetry.current_ids(), "sent": _telemetry.inject(), "inside": inside})
+            return model_pb2.EvaluateModelResponse()
+
+    exporter = InMemorySpanExporter()
+    env = {"LOOM_TRACE_HOST_SPANS": "true"} if host_spans else {"LOOM_TRACE_HOST_SPANS": "false"}
+    tracer = _telemetry.Tracer("host", exporter, simple=True, env=env)
+    _telemetry.TRACER = tracer
+    asking = model_pb2.EvaluateModelRequest(outputs=["area"])
+    try:
+        quiet = _Metadata(("traceparent", f"00-{W3C_TRACE}-{W3C_SPAN}-01"))
+        Servicer().EvaluateModel(model_pb2.EvaluateModelRequest(), _Context(quiet))
+        caller = _Metadata(("traceparent", f"00-{W3C_TRACE}-{W3C_SPAN}-01"), ("tracestate", "ven=a1"))
+        Servicer().EvaluateModel(asking, _Context(caller))
+        Servicer().EvaluateModel(asking, _Context((("user-agent", "grpc-go"),)))  # no context: a trace of its own
+        assert _telemetry.current() is None
+    finally:
+        _telemetry.TRACER = None
+        tracer.shutdown()
+    finished = exporter.get_finished_spans()
+    served = [s for s in finished if s.name == "Servicer/EvaluateModel"]
+    with_context, without = seen
+    inside = next(s for s in finished if s.context.span_id == with_context["inside"].span_id)
+    assert inside.context.trace_id == int(W3C_TRACE, 16) and dict(inside.context.trace_state) == {"ven": "a1"}
+    if not host_spans:
+        assert served == [] and quiet.reads == 0  # nothing recorded, nothing read on the quiet call's path
+        assert with_context["ids"] == (W3C_TRACE, W3C_SPAN)  # the log lines name the caller's span
+        assert with_context["sent"] == (("traceparent", f"00-{W3C_TRACE}-{W3C_SPAN}-01"), ("tracestate", "ven=a1"))
+        assert inside.parent.span_id == int(W3C_SPAN, 16) and inside.parent.is_remote
+        assert without["ids"] == ("", "") and without["sent"] == ()
+        assert without["inside"].parent is None and without["inside"].trace_id != int(W3C_TRACE, 16)
+    else:
+        assert len(served) == 3 and quiet.reads == 1
+        server = next(s for s in served if s.context.span_id == inside.parent.span_id)
+        assert server.parent.span_id == int(W3C_SPAN, 16) and server.parent.is_remote
+        assert with_context["ids"] == (W3C_TRACE, f"{server.context.span_id:016x}")
+        assert without["ids"][0] == f"{without['inside'].trace_id:032x}" != W3C_TRACE
+
+
+def test_over_real_grpc_a_models_log_line_names_the_callers_span_and_the_host_records_none(spans):
+    """A model host and a model client in this process, talking gRPC on loopback: the JSON line the model
+    logs while it evaluates names the trace and the span of the evaluation that called it (the context
+    crossed the wire in the metadata), the evaluation's span has the host's time, and the host exported no
+    span of the call (LOOM_TRACE_HOST_SPANS unset)."""
+    from loom.client import GrpcModelClient
+    from loom.function import func_model
+    from loom.services._server import JsonFormatter
+    from loom.services.model_host import build_server
+
+    lines: list[dict[str, Any]] = []
+
+    class Lines(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:  # formatted as it is logged, in the host's thread
+            lines.append(json.loads(JsonFormatter().format(record)))
+
+    logger = logging.getLogger("loom.test.double")
+
+    def double(x: float = 0.0) -> float:
+        """y = 2 x."""
+        logger.warning("doubling %s", x)
+        return 2 * x
+
+    handler = Lines()
+    logger.addHandler(handler)
+    served = build_server(func_model(double, name="Double").input("x").output("y").build()(), name="double")
+    served.server.start()
+    client = GrpcModelClient(f"127.0.0.1:{served.port}", name="double")
+    try:
+        client.describe()
+        with _telemetry.TRACER.start_span("loom.evaluate double", kind="client") as span:
+            assert client.evaluate({"x": 1.5}) == {"y": 3.0}
+    finally:
+        client.close()
+        served.server.stop(0)
+        logger.removeHandler(handler)
+    (line,) = lines
+    assert line["message"] == "doubling 1.5"
+    assert (line["trace_id"], line["span_id"]) == (f"{span.trace_id:032x}", f"{span.span_id:016x}")
+    names = [s.name for s in spans.get_finished_spans()]
+    assert "loom.evaluate double" in names and "ModelServicer/EvaluateModel" not in names
+    assert 0 < span.attributes["loom.compute_seconds"] * 1e9 <= span.end_ns - span.start_ns
+
+
+def test_a_hop_is_unary_and_the_host_spans_setting_is_true_or_false():
+    from loom.services._rpc import rpc
+
+    with pytest.raises(TypeError, match=r"@rpc\(hop=True\) Watch: a hop is a unary call"):
+        class Servicer:
+            @rpc(hop=True)
+            def Watch(self, request, context):  # noqa: N802, ANN001, ANN202
+                yield request
+    with pytest.raises(ValueError, match="LOOM_TRACE_HOST_SPANS='sometimes': true or false"):
+        _telemetry.Tracer("host", exporter=None, simple=True, env={"LOOM_TRACE_HOST_SPANS": "sometimes"})
+
+
 def test_a_traced_model_call_counts_the_bytes_on_the_wire_and_names_the_model_when_they_do_not_parse(spans):
     """Traced, the model client serializes the request and parses the answer itself (the sizes are those
     bytes); an answer that is not an EvaluateModelResponse is the model's invalid reply, as it is untraced."""
@@ -611,9 +726,12 @@ def test_a_traced_model_call_counts_the_bytes_on_the_wire_and_names_the_model_wh
 
     from loom._exceptions import InvalidReply, LoomError
     from loom.client import GrpcModelClient
+    from google.protobuf import duration_pb2
+
     from loom.v1 import model_pb2, parameter_pb2
 
-    answer = model_pb2.EvaluateModelResponse(outputs={"area": parameter_pb2.Value(real=1.25)})
+    answer = model_pb2.EvaluateModelResponse(outputs={"area": parameter_pb2.Value(real=1.25)},
+                                             compute_duration=duration_pb2.Duration(seconds=2, nanos=500_000_000))
     replies = [answer.SerializeToString(), b"\xff\xff\xff\xff"]
 
     def evaluate(request: bytes, context) -> bytes:  # noqa: ANN001
@@ -631,6 +749,7 @@ def test_a_traced_model_call_counts_the_bytes_on_the_wire_and_names_the_model_wh
             assert client._call("EvaluateModel", request, 10) == answer
         assert (span.attributes["loom.request_bytes"], span.attributes["loom.response_bytes"]) == \
             (len(request.SerializeToString()), len(answer.SerializeToString()))
+        assert span.attributes["loom.compute_seconds"] == answer.compute_duration.ToTimedelta().total_seconds()
         with _telemetry.TRACER.start_span("loom.evaluate form", kind="client"), \
                 pytest.raises(InvalidReply, match=rf"^form: its answer to EvaluateModel is not .* at 127\.0\.0\.1:{port}$"):
             client._call("EvaluateModel", request, 10)
