@@ -22,7 +22,9 @@
             Three blocks (``--blocks N``), the sets started afresh in each, each set started first in one
             (the set started first ran slower): the rounds of all of them are pooled.  Beside the wall time,
             the CPU time of each set's processes over each round (every thread, the kernel's schedstat),
-            per hop and per call; and how much CPU the hypervisor stole during the run.
+            per hop and per call; and how much CPU the hypervisor stole during the run.  The hosts carry
+            the trace context and record no span of their evaluations, as by default; ``--host-spans``
+            measures them recording one each too (``LOOM_TRACE_HOST_SPANS=true``).
 
 No figure is asserted: the benchmark prints ratios and the goals beside them.
 See benchmarks/README.md for what each figure includes.
@@ -267,7 +269,7 @@ def bench_hop(quick: bool, profile: bool) -> None:
 TRACING_ORDERS = (("off", "control", "on"), ("on", "off", "control"), ("control", "on", "off"))
 
 
-def bench_tracing(quick: bool, blocks: int = len(TRACING_ORDERS)) -> None:
+def bench_tracing(quick: bool, blocks: int = len(TRACING_ORDERS), host_spans: bool = False) -> None:
     ns = [1, 4] if quick else [1, 10]
     nmax = max(ns)
     orders = TRACING_ORDERS[:1] if quick else [TRACING_ORDERS[b % len(TRACING_ORDERS)] for b in range(blocks)]
@@ -275,7 +277,7 @@ def bench_tracing(quick: bool, blocks: int = len(TRACING_ORDERS)) -> None:
     k_prop = 5 if quick else 11
     fig: dict[str, list[float]] = {}
     for block, order in enumerate(orders):
-        tracing_block(order, ns, rounds, k_prop, fig, f"block {block + 1}/{len(orders)}")
+        tracing_block(order, ns, rounds, k_prop, fig, f"block {block + 1}/{len(orders)}", host_spans)
 
     def slope(key: str) -> list[float]:
         return [C.fit_line(ns, [fig[f"{key}{n}"][i] for n in ns])[0] for i in range(len(fig[f"{key}{ns[0]}"]))]
@@ -294,7 +296,10 @@ def bench_tracing(quick: bool, blocks: int = len(TRACING_ORDERS)) -> None:
     row("trace", f"all-in per hop, chain of {nmax} committed / {nmax}, tracing off", base)
     row("trace", "all-in per hop, tracing on: ratio on / off within each round",
         [t / nmax for t in fig[f"onc{nmax}"]], ratio=within(base, [t / nmax for t in fig[f"onc{nmax}"]]),
-        goal=TRACING_GOAL, note="every span sampled; solvers and hosts export OTLP/gRPC to a sink process; " + (
+        goal=TRACING_GOAL, note="every span sampled, " + (
+            "the hosts' spans of each evaluation too (LOOM_TRACE_HOST_SPANS=true)" if host_spans else
+            "the hosts carrying the context, recording no span of their evaluations (the default)") +
+            "; solvers and hosts export OTLP/gRPC to a sink process; " + (
             f"{len(orders)} blocks, each set started first in as many" if len(orders) % len(TRACING_ORDERS) == 0
             else f"{len(orders)} block(s): the start order not balanced"))
     row("trace", "all-in per hop, control (off too): ratio to off", [t / nmax for t in fig[f"controlc{nmax}"]],
@@ -316,7 +321,7 @@ def bench_tracing(quick: bool, blocks: int = len(TRACING_ORDERS)) -> None:
 
 
 def tracing_block(order: tuple[str, ...], ns: list[int], rounds: int, k_prop: int, fig: dict[str, list[float]],
-                  label: str) -> None:
+                  label: str, host_spans: bool = False) -> None:
     """Start the three sets in ``order`` (with a sink), time ``rounds`` rounds into ``fig``, stop them."""
     nmax = max(ns)
     kids = C.Children()
@@ -326,7 +331,7 @@ def tracing_block(order: tuple[str, ...], ns: list[int], rounds: int, k_prop: in
         endpoint = kids.otlp_sink()
         off = {"OTEL_EXPORTER_OTLP_ENDPOINT": "", "OTEL_EXPORTER_OTLP_TRACES_ENDPOINT": "", "OTEL_TRACES_EXPORTER": ""}
         on = {"OTEL_EXPORTER_OTLP_ENDPOINT": endpoint, "OTEL_EXPORTER_OTLP_INSECURE": "true",
-              "OTEL_TRACES_SAMPLER": "always_on"}
+              "OTEL_TRACES_SAMPLER": "always_on", "LOOM_TRACE_HOST_SPANS": "true" if host_spans else ""}
         names = [f"m{i}" for i in range(nmax)]
         pids: dict[str, list[int]] = {}  # each set's processes: its hosts and solvers
         for mode in order:
@@ -727,6 +732,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--blocks", type=int, default=len(TRACING_ORDERS), metavar="N",
                         help=f"tracing: N blocks of rounds, the start order rotating (default {len(TRACING_ORDERS)}; "
                              f"a multiple of {len(TRACING_ORDERS)} keeps it balanced)")
+    parser.add_argument("--host-spans", action="store_true",
+                        help="tracing: the traced set's model hosts record a span of each evaluation too "
+                             "(LOOM_TRACE_HOST_SPANS=true), to measure what that option costs")
     parser.add_argument("--tracing", action="store_true",
                         help="turn OpenTelemetry tracing on in every solver and model host (OTLP over gRPC to a "
                              "sink process that counts and drops the spans), to compare with tracing off")
@@ -755,7 +763,7 @@ def main(argv: list[str] | None = None) -> int:
     if "loops" in which:
         loops = bench_loops(args.quick)
     if "tracing" in which:
-        bench_tracing(args.quick, args.blocks)
+        bench_tracing(args.quick, args.blocks, args.host_spans)
     print_table()
     print(f"\n(ms figures: median over rounds of per-round medians; spread = min–max of the round medians; "
           f"ratios computed per round against that round's floor)\ntotal {time.perf_counter() - started:.1f} s; "

@@ -26,7 +26,10 @@ same ids, parents, kinds, times, attributes, status and exception events, the re
 ``service.name``, the scope ``loom``.
 
 Trace context travels as a W3C ``traceparent`` in gRPC metadata (:func:`inject`, :func:`extract`), written
-and parsed here; ``tracestate`` of an incoming call is passed on to the calls made under it.  Sampling follows
+and parsed here; ``tracestate`` of an incoming call is passed on to the calls made under it.  A server makes a
+span of each call it serves (:class:`_Served`), except a hop — a model host's evaluation, which the solver's
+span records — where it only carries the caller's context (:class:`_Carried`) unless ``LOOM_TRACE_HOST_SPANS``
+is true.  Sampling follows
 ``OTEL_TRACES_SAMPLER`` (and ``_ARG``): ``parentbased_always_on`` (the default), ``parentbased_always_off``,
 ``parentbased_traceidratio``, ``always_on``, ``always_off``, ``traceidratio``, as the specification defines
 them.  Batching follows ``OTEL_BSP_SCHEDULE_DELAY``, ``OTEL_BSP_MAX_EXPORT_BATCH_SIZE`` and

@@ -741,7 +741,7 @@ class _Run:
                 fixed = {"loom.model": model, "loom.loop": key[1], "loom.cache_hit": False}
                 address = getattr(engine.clients[model], "address", None)  # where it went (a host's; not in-process)
                 if address:
-                    fixed["server.address"] = address
+                    fixed["loom.address"] = address
                 named = engine._evaluate_spans[key] = (f"loom.evaluate {model}", types.MappingProxyType(fixed))
             with _telemetry.TRACER.start_span(named[0], parent=self.span, kind="client",
                                               attributes={"loom.iteration": iteration}, fixed=named[1]):

@@ -4,7 +4,9 @@ A Loom error raised by the domain becomes its gRPC status (code, message and
 ErrorInfo, from :mod:`loom._status`); anything else is a bug, logged with its
 traceback and reported as INTERNAL naming the RPC, so a call never ends with
 OK and no result, nor with a stack trace on the wire.  Works for unary and
-server-streaming methods alike.
+server-streaming methods alike.  With tracing on, each call is a SERVER span in
+the caller's trace; a hop (``@rpc(hop=True)``, a model host's evaluation) only
+carries the caller's context unless ``LOOM_TRACE_HOST_SPANS=true``.
 """
 
 from __future__ import annotations

@@ -131,7 +131,7 @@ def test_a_pump_propagation_is_one_trace_from_the_cli_to_each_evaluation_and_the
         assert a["loom.loop"] and a["loom.iteration"] >= 1 and a["loom.request_bytes"] > 0 \
             and a["loom.response_bytes"] > 0
         assert 0 < a["loom.compute_seconds"] * 1e9 <= s.end_time_unix_nano - s.start_time_unix_nano
-        assert a["server.address"] == addresses[a["loom.model"]]
+        assert a["loom.address"] == addresses[a["loom.model"]]
     # The hosts carried the trace (their own calls and log lines would join it) but recorded no span of their
     # evaluations: the solver's spans are those (LOOM_TRACE_HOST_SPANS=true adds them: the door's test below;
     # a model's log line naming the trace over real gRPC: tests/unit/test_telemetry.py).
