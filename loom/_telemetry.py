@@ -586,9 +586,10 @@ class _OtlpEncoder:
     with :mod:`struct`, the name's field kept per name.  An attribute whose value is a str
     (up to :data:`CACHED_STR` characters), an int or a bool is serialized once, as the ``attributes`` field
     holding that one attribute, and kept (up to :data:`CACHE` of them; then the cache starts again): a
-    repeated field is the concatenation of its elements.  Other values (lists, floats, None, …), and the
-    resource, the scope and an exception's event, are encoded by the SDK's own encoders.  The bytes are
-    parsed once into the request the exporter sends (in C: about a tenth of what writing them costs).
+    repeated field is the concatenation of its elements.  A float, new on every span (a model's compute
+    time), is written here each time, its key's bytes kept.  Other values (lists, None, …), and the resource,
+    the scope and an exception's event, are encoded by the SDK's own encoders.  The bytes are parsed once
+    into the request the exporter sends (in C: about a tenth of what writing them costs).
     """
 
     CACHE = 4096
@@ -627,6 +628,7 @@ class _OtlpEncoder:
         self._names: dict[str, bytes] = {}
         self._fixed: dict[int, tuple[Mapping[str, Any], bytes]] = {}
         self._cache: dict[tuple[str, Any, type], bytes] = {}
+        self._keys: dict[str, bytes] = {}
 
     def request(self, spans: Iterable[Span]) -> Any:
         return self._parse(self.serialized(spans))
@@ -688,6 +690,10 @@ class _OtlpEncoder:
         cache = self._cache
         parts = []
         for key, value in attributes.items():
+            if value.__class__ is float:  # a time or a ratio, new every span: written here, never kept
+                pair = self._key(key) + _DOUBLE(0x12, 9, 0x21, value)  # KeyValue: key (1), value (2): double (4)
+                parts += (b"\x4a", _varint(len(pair)), pair)  # Span.attributes (9)
+                continue
             entry = (key, value, value.__class__)
             try:
                 parts.append(cache[entry])
@@ -703,8 +709,18 @@ class _OtlpEncoder:
             parts.append(part)
         return b"".join(parts)
 
+    def _key(self, key: str) -> bytes:
+        """``KeyValue.key`` (1) holding ``key``, kept."""
+        field = self._keys.get(key)
+        if field is None:
+            if len(self._keys) >= self.CACHE:
+                self._keys.clear()
+            field = self._keys[key] = _field(1, key.encode())
+        return field
+
 
 _FIXED32 = struct.Struct("<I").pack
+_DOUBLE = struct.Struct("<BBBd").pack  # a tag, a length and a tag, and a double
 _TIMES = struct.Struct("<BQBQ").pack  # a tag and a fixed64, twice
 _IDS = struct.Struct(">BBQQBBQ").pack  # trace_id (1) and span_id (2): tag, length, the bytes
 _CHILD_IDS = struct.Struct(">BBQQBBQBBQ").pack  # and parent_span_id (4)

@@ -474,7 +474,8 @@ def test_cached_attribute_values_encode_as_uncached_ones_do(caplog):
 
     tracer = _telemetry.Tracer("loom-test", Requests(), simple=True)
     tracer.encoder.CACHE = 8
-    values = [True, 1, 1.0, "1", 0.0, -0.0, False, 0, "", "x" * 1000, 2**70, object(), -(2**63)] + list(range(20))
+    values = [True, 1, 1.0, "1", 0.0, -0.0, False, 0, "", "x" * 1000, 2**70, object(), -(2**63), float("inf"),
+              -2.5e-300, 1e-9] + list(range(20))
     records = []
     for _ in range(2):
         for k, v in enumerate(values):
@@ -488,6 +489,8 @@ def test_cached_attribute_values_encode_as_uncached_ones_do(caplog):
     assert [attributes(s.attributes).get("v", "left out") for s in pb[:6]] == [True, 1, 1.0, "1", 0.0, -0.0]
     assert [str(attributes(s.attributes)["v"]) for s in pb[4:6]] == ["0.0", "-0.0"]
     assert attributes(pb[10].attributes) == {"k1": 10} and "Failed to encode key v" in caplog.text
+    assert [attributes(s.attributes)["v"] for s in pb[13:16]] == [float("inf"), -2.5e-300, 1e-9]
+    assert tracer.encoder.serialized(records) == encode_spans([tracer._readable(r) for r in records]).SerializeToString()
 
 
 def test_a_collector_that_is_restarting_gets_the_same_request_again():
