@@ -60,15 +60,17 @@ class Keep:
 
 
 #: The attributes the spans of each model share, made once as a running solver and host make them.
-SHARED = ({model: types.MappingProxyType({"loom.model": model, "loom.loop": "", "loom.cache_hit": False})
-           for model in MODELS},
+SHARED = ({model: types.MappingProxyType({"loom.model": model, "loom.loop": "", "loom.cache_hit": False,
+                                          "loom.address": f"127.0.0.1:{40001 + k}"})
+           for k, model in enumerate(MODELS)},
           {model: types.MappingProxyType({"rpc.system": "grpc", "rpc.service": "ModelServicer",
                                           "rpc.method": "EvaluateModel", "loom.model": model}) for model in MODELS})
 
 
 def hop_records(tracer: _telemetry.Tracer, rng: random.Random) -> list[_telemetry.Span]:
     """BATCH records as hops make them (``loom/solver.py``, ``services/_rpc.py``): a CLIENT span of the
-    solver, the host's SERVER span beneath it, each with the attributes it shares with its kind (``fixed``)."""
+    solver, the host's SERVER span beneath it (``LOOM_TRACE_HOST_SPANS=true``), each with the attributes it
+    shares with its kind (``fixed``) and its own: the sizes, and on the solver's the model's compute time."""
     records = []
     root = tracer.start_span("loom.propagate", parent=None)
     evaluate, served = SHARED
@@ -78,6 +80,7 @@ def hop_records(tracer: _telemetry.Tracer, rng: random.Random) -> list[_telemetr
                                    attributes={"loom.iteration": 0}, fixed=evaluate[model])
         client.attributes["loom.request_bytes"] = rng.randrange(100, 200)
         client.attributes["loom.response_bytes"] = rng.randrange(30, 60)
+        client.attributes["loom.compute_seconds"] = rng.uniform(1e-6, 1e-4)  # a float, new every span
         server = tracer.server_span("ModelServicer/EvaluateModel", client.metadata(), served[model])
         server.attributes["loom.request_bytes"] = client.attributes["loom.request_bytes"]
         server.attributes["loom.response_bytes"] = client.attributes["loom.response_bytes"]
@@ -118,6 +121,7 @@ def bench_export(rounds: int) -> None:
         encoder._cache.clear()
         encoder._fixed.clear()
         encoder._names.clear()
+        encoder._keys.clear()
         cold.append(cpu_per_span(lambda: encoder.request(made).SerializeToString()))
     print(f"\nexport: a batch of {BATCH} hop records to OTLP bytes, {rounds} rounds, CPU of this thread")
     report([("floor: make and end the records (start_span + end)", floor),
