@@ -664,8 +664,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     as_json = getattr(args, "json", False)
     from loom import _telemetry
 
-    _telemetry.configure("loom-cli")  # only if the OTEL_* variables ask for traces: `loom set` is then the root
     try:
+        try:
+            _telemetry.configure("loom-cli")  # only if the OTEL_* variables ask for traces: `loom set` is the root
+        except ValueError as exc:  # a tracing variable that is not what it may be: it names itself
+            raise LoomError(f"tracing: {exc}") from None
         return int(args.func(args) or 0)
     except LoomError as exc:
         _report(args, exc)

@@ -19,7 +19,7 @@ exported afterwards, on a thread of its own, in batches.  To OTLP a batch is wri
 of opentelemetry-proto's ``ExportTraceServiceRequest`` (:class:`_OtlpEncoder`), parsed once into that
 message, which the SDK's own OTLP exporter sends (:func:`_otlp_exporter`: its ``_translate_data`` step is the
 only part replaced; its channel, TLS, headers, timeout, compression and retries are the SDK's).  Building
-the SDK's ``ReadableSpan`` and translating those took about twelve times as much CPU
+the SDK's ``ReadableSpan`` and translating those took eight to twelve times as much CPU
 (``benchmarks/bench_telemetry.py``); other exporters
 (console, the tests' in-memory one) still get ``ReadableSpan``.  What reaches the collector is the same: the
 same ids, parents, kinds, times, attributes, status and exception events, the resource with
@@ -212,15 +212,17 @@ class _Carried:
     the solver's span of the same evaluation already has its model, iteration, loop, sizes and times, and the
     model's own time from the answer (``loom.compute_seconds``).  The context still reaches the host's code:
     a span started in the call is a child of the caller's span (:meth:`Tracer.start_span` takes
-    :attr:`parent`), a call made in it sends the caller's context on (:meth:`metadata`), and a log line
-    names the caller's trace and span (:meth:`ids`).  Nothing of it is exported.  Like a server span's, the
-    context is read from the metadata only when first needed, and then once.
+    :attr:`parent`), a call made in it sends the caller's context on, unchanged (:meth:`metadata`), and a log
+    line names the caller's trace and span (:meth:`ids`).  Nothing of it is recorded: it reads as a span that
+    is not recording (``set_attribute`` and ``fail`` do nothing).  Like a server span's, the context is read
+    from the metadata only when first needed, and then once.
     """
 
     __slots__ = ("_metadata", "_parent", "_token")
 
     #: Not a span: nothing is recorded of it (a model call under it sends the context and counts no sizes).
     recording = False
+    remote = True
 
     def __init__(self, metadata: Iterable[tuple[str, Any]]) -> None:
         self._metadata = metadata
@@ -235,13 +237,38 @@ class _Carried:
             self._parent = _parent_of(self._metadata)
             return self._parent
 
+    @property
+    def trace_id(self) -> int:
+        """The caller's trace (0 when it sent none)."""
+        return self.parent.trace_id if self.parent is not None else 0
+
+    @property
+    def span_id(self) -> int:
+        """The caller's span (0 when it sent none)."""
+        return self.parent.span_id if self.parent is not None else 0
+
+    @property
+    def sampled(self) -> bool:
+        """Whether the caller's span is sampled (its children are, by the default sampler)."""
+        return self.parent is not None and self.parent.sampled
+
+    def set_attribute(self, key: str, value: Any) -> None:
+        """Nothing: there is no span of this call to record it on."""
+
+    def fail(self, exc: BaseException) -> None:
+        """Nothing: the caller's span records the call's failure."""
+
     def metadata(self) -> tuple[tuple[str, str], ...]:
-        """The caller's context, sent on as it came (in its W3C version-00 form)."""
-        parent = self.parent
-        if parent is None:
+        """The caller's ``traceparent`` and ``tracestate``, to send on as they came (none if not valid)."""
+        if self.parent is None:
             return ()
-        header = (("traceparent", f"00-{parent.trace_id:032x}-{parent.span_id:016x}-{'01' if parent.sampled else '00'}"),)
-        return (*header, ("tracestate", parent.tracestate)) if parent.tracestate else header
+        header, state = None, None
+        for key, value in self._metadata:
+            if key == "traceparent" and isinstance(value, str):
+                header = value  # the last one, as _parent_of reads it
+            elif key == "tracestate" and isinstance(value, str):
+                state = value
+        return (("traceparent", header),) if not state else (("traceparent", header), ("tracestate", state))
 
     def ids(self) -> tuple[str, str]:
         parent = self.parent
@@ -255,6 +282,7 @@ class _Carried:
         if self._token is not None:
             _CURRENT.reset(self._token)
             self._token = None
+
 
 _CURRENT: contextvars.ContextVar[Span | _Carried | None] = contextvars.ContextVar("loom_span", default=None)
 #: The default of ``parent=``: the current span.
@@ -690,10 +718,14 @@ class _OtlpEncoder:
         cache = self._cache
         parts = []
         for key, value in attributes.items():
-            if value.__class__ is float:  # a time or a ratio, new every span: written here, never kept
-                pair = self._key(key) + _DOUBLE(0x12, 9, 0x21, value)  # KeyValue: key (1), value (2): double (4)
-                parts += (b"\x4a", _varint(len(pair)), pair)  # Span.attributes (9)
-                continue
+            if value.__class__ is float and key.__class__ is str and key:  # a time or a ratio, new every span
+                try:
+                    pair = self._key(key) + _DOUBLE(0x12, 9, 0x21, value)  # KeyValue: key (1), value (2): double (4)
+                except UnicodeEncodeError:  # (a lone surrogate) the SDK's encoder says so and leaves it out
+                    pass
+                else:
+                    parts += (b"\x4a", _varint(len(pair)), pair)  # Span.attributes (9)
+                    continue
             entry = (key, value, value.__class__)
             try:
                 parts.append(cache[entry])

@@ -738,11 +738,9 @@ class _Run:
             key = (model, self.loop_of.get(model, ""))
             named = engine._evaluate_spans.get(key)
             if named is None:
-                fixed = {"loom.model": model, "loom.loop": key[1], "loom.cache_hit": False}
-                address = getattr(engine.clients[model], "address", None)  # where it went (a host's; not in-process)
-                if address:
-                    fixed["loom.address"] = address
-                named = engine._evaluate_spans[key] = (f"loom.evaluate {model}", types.MappingProxyType(fixed))
+                named = engine._evaluate_spans[key] = (f"loom.evaluate {model}", types.MappingProxyType(
+                    {"loom.model": model, "loom.loop": key[1], "loom.cache_hit": False,
+                     "loom.address": engine._address(model)}))
             with _telemetry.TRACER.start_span(named[0], parent=self.span, kind="client",
                                               attributes={"loom.iteration": iteration}, fixed=named[1]):
                 reply = self._call(model, inputs, asked)

@@ -16,7 +16,7 @@ import inspect
 import logging
 import types
 from collections.abc import Callable, Mapping
-from typing import Any, TypeVar
+from typing import Any, TypeVar, overload
 
 from loom import _telemetry
 from loom._exceptions import LoomError
@@ -71,7 +71,13 @@ def _traced_stream(method: Callable, name: str) -> Callable:
     return stream
 
 
-def rpc(method: F | None = None, *, hop: bool = False) -> F:
+@overload
+def rpc(method: F) -> F: ...
+@overload
+def rpc(*, hop: bool = ...) -> Callable[[F], F]: ...
+
+
+def rpc(method: F | None = None, *, hop: bool = False) -> F | Callable[[F], F]:
     """Map the exceptions of one servicer method to gRPC statuses; with tracing on, a span of each call.
 
     ``hop=True`` (``@rpc(hop=True)``, a unary method): the call is the hop of a propagation, a model host's
@@ -80,7 +86,7 @@ def rpc(method: F | None = None, *, hop: bool = False) -> F:
     ``LOOM_TRACE_HOST_SPANS=true`` (:class:`loom._telemetry._Carried`).
     """
     if method is None:
-        return functools.partial(rpc, hop=hop)  # type: ignore[return-value]
+        return functools.partial(rpc, hop=hop)
     name = method.__name__
     plain = method
 

@@ -5,6 +5,9 @@ to a collector this test runs, so they are read as any backend would receive the
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 import threading
 import time
 import urllib.request
@@ -229,3 +232,21 @@ def test_a_door_propagation_is_one_trace_with_a_span_per_model(traced_up, collec
 
     shown = json.loads(loom(run_dir, "trace", "--json", env={}, check=True).stdout)
     assert shown["revision"] == client.head() and {r["model"] for r in shown["models"]} == models
+
+
+@pytest.mark.parametrize("variable, value, says", [
+    ("LOOM_TRACE_HOST_SPANS", "sometimes", "LOOM_TRACE_HOST_SPANS='sometimes': true or false"),
+    ("OTEL_TRACES_SAMPLER", "mostly", "OTEL_TRACES_SAMPLER='mostly': Loom knows always_on"),
+    ("OTEL_BSP_SCHEDULE_DELAY", "soon", "OTEL_BSP_SCHEDULE_DELAY='soon': a whole number"),
+])
+def test_a_tracing_variable_that_is_not_what_it_may_be_is_refused_at_start_by_name(tmp_path, variable, value, says):
+    """A model host (and so every server, through ``observe``) and the `loom` command itself: one line naming
+    the variable and its value, the exit code of a refused start, no traceback."""
+    env = {**os.environ, "OTEL_EXPORTER_OTLP_ENDPOINT": "http://127.0.0.1:9", "OTEL_EXPORTER_OTLP_INSECURE": "true",
+           variable: value}
+    host = subprocess.run([sys.executable, "-m", "loom.services.model_host", "--model", "loom.models.pump:Pump",
+                           "--port", "0"], capture_output=True, text=True, timeout=60, env=env)
+    assert host.returncode == 2 and "Traceback" not in host.stderr
+    assert host.stderr.strip().splitlines()[-1].startswith(f"loom-model-host: tracing: {says}")
+    cli = loom(tmp_path / ".loom", "status", env={k: env[k] for k in (variable, "OTEL_EXPORTER_OTLP_ENDPOINT")})
+    assert cli.returncode == 1 and "Traceback" not in cli.stderr and f"tracing: {says}" in cli.stderr

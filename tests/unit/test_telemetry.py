@@ -35,8 +35,10 @@ def test_the_standard_variables_decide(env, on):
 
 
 @pytest.fixture
-def spans():
+def spans(monkeypatch):
     from opentelemetry.sdk.trace.export.in_memory_span_exporter import InMemorySpanExporter
+
+    monkeypatch.delenv("LOOM_TRACE_HOST_SPANS", raising=False)  # the default, whatever the shell says
 
     exporter = InMemorySpanExporter()
     _telemetry.configure("test", exporter=exporter, simple=True)
@@ -475,7 +477,7 @@ def test_cached_attribute_values_encode_as_uncached_ones_do(caplog):
     tracer = _telemetry.Tracer("loom-test", Requests(), simple=True)
     tracer.encoder.CACHE = 8
     values = [True, 1, 1.0, "1", 0.0, -0.0, False, 0, "", "x" * 1000, 2**70, object(), -(2**63), float("inf"),
-              -2.5e-300, 1e-9] + list(range(20))
+              5e-324, 1e-9] + list(range(20))
     records = []
     for _ in range(2):
         for k, v in enumerate(values):
@@ -489,8 +491,18 @@ def test_cached_attribute_values_encode_as_uncached_ones_do(caplog):
     assert [attributes(s.attributes).get("v", "left out") for s in pb[:6]] == [True, 1, 1.0, "1", 0.0, -0.0]
     assert [str(attributes(s.attributes)["v"]) for s in pb[4:6]] == ["0.0", "-0.0"]
     assert attributes(pb[10].attributes) == {"k1": 10} and "Failed to encode key v" in caplog.text
-    assert [attributes(s.attributes)["v"] for s in pb[13:16]] == [float("inf"), -2.5e-300, 1e-9]
+    assert [attributes(s.attributes)["v"] for s in pb[13:16]] == [float("inf"), 5e-324, 1e-9]
     assert tracer.encoder.serialized(records) == encode_spans([tracer._readable(r) for r in records]).SerializeToString()
+    # floats the fast path leaves to the SDK (a key that is not a non-empty str, or will not encode), and NaN,
+    # which no message compares equal: the bytes are the SDK's
+    odd = [tracer.start_span("s", parent=None, attributes=a) for a in (
+        {"v": float("nan")}, {"": 1.5, "w": 2.5}, {"\ud800": 1.5, "w": 2.5})]
+    for span in odd:
+        span.end_ns = span.start_ns + 1
+    with caplog.at_level(logging.ERROR):
+        assert tracer.encoder.serialized(odd) == encode_spans([tracer._readable(r) for r in odd]).SerializeToString()
+    assert [attributes(s.attributes) for s in tracer.encoder.request(odd).resource_spans[0].scope_spans[0].spans][1:] \
+        == [{"": 1.5, "w": 2.5}, {"w": 2.5}]  # an empty key is kept, one that will not encode left out
 
 
 def test_a_collector_that_is_restarting_gets_the_same_request_again():
@@ -624,6 +636,7 @@ def test_a_hop_carries_the_callers_context_and_is_a_span_of_its_own_only_if_aske
         @rpc(hop=True)
         def EvaluateModel(self, request, context):  # noqa: N802, ANN001, ANN202
             if request.outputs:  # asks for the context
+                _telemetry.current().set_attribute("model.note", "the model's code may set one, span or not")
                 with _telemetry.TRACER.start_span("inside") as inside:
                     pass
                 seen.append({"ids": _telemetry.current_ids(), "sent": _telemetry.inject(), "inside": inside})
@@ -708,6 +721,40 @@ def test_over_real_grpc_a_models_log_line_names_the_callers_span_and_the_host_re
     assert 0 < span.attributes["loom.compute_seconds"] * 1e9 <= span.end_ns - span.start_ns
 
 
+def test_a_hop_under_an_unsampled_caller_sends_it_on_unsampled_and_a_failing_one_leaves_no_context(spans):
+    from loom._exceptions import LoomError
+    from loom.services._rpc import rpc
+    from loom.v1 import model_pb2
+
+    seen = []
+
+    class Servicer:
+        @rpc(hop=True)
+        def EvaluateModel(self, request, context):  # noqa: N802, ANN001, ANN202
+            carried, sent = _telemetry.current(), _telemetry.inject()
+            with _telemetry.TRACER.start_span("inside") as inside:
+                pass
+            seen.append((sent, carried.sampled, inside.sampled, carried.trace_id, carried.span_id))
+            if request.outputs:
+                raise LoomError("form.b_pillar_scale: 2.2 is above the maximum 2.0")
+            return model_pb2.EvaluateModelResponse()
+
+    class Aborted(Exception):
+        pass
+
+    class Failing(_Context):
+        def abort_with_status(self, status):  # noqa: ANN001, ANN201
+            raise Aborted(status.details)
+
+    unsampled = f"00-{W3C_TRACE}-{W3C_SPAN}-00"
+    Servicer().EvaluateModel(model_pb2.EvaluateModelRequest(), _Context((("traceparent", unsampled),)))
+    with pytest.raises(Aborted, match="2.2 is above the maximum"):
+        Servicer().EvaluateModel(model_pb2.EvaluateModelRequest(outputs=["x"]), Failing((("traceparent", unsampled),)))
+    assert _telemetry.current() is None  # the failed call's context is gone too
+    assert seen == [((("traceparent", unsampled),), False, False, int(W3C_TRACE, 16), int(W3C_SPAN, 16))] * 2
+    assert spans.get_finished_spans() == ()  # nothing sampled, nothing exported
+
+
 def test_a_hop_is_unary_and_the_host_spans_setting_is_true_or_false():
     from loom.services._rpc import rpc
 
@@ -726,15 +773,14 @@ def test_a_traced_model_call_counts_the_bytes_on_the_wire_and_names_the_model_wh
     from concurrent import futures
 
     import grpc
+    from google.protobuf import duration_pb2
 
     from loom._exceptions import InvalidReply, LoomError
     from loom.client import GrpcModelClient
-    from google.protobuf import duration_pb2
-
     from loom.v1 import model_pb2, parameter_pb2
 
     answer = model_pb2.EvaluateModelResponse(outputs={"area": parameter_pb2.Value(real=1.25)},
-                                             compute_duration=duration_pb2.Duration(seconds=2, nanos=500_000_000))
+                                             compute_duration=duration_pb2.Duration(seconds=2, nanos=123_456_789))
     replies = [answer.SerializeToString(), b"\xff\xff\xff\xff"]
 
     def evaluate(request: bytes, context) -> bytes:  # noqa: ANN001
@@ -752,7 +798,7 @@ def test_a_traced_model_call_counts_the_bytes_on_the_wire_and_names_the_model_wh
             assert client._call("EvaluateModel", request, 10) == answer
         assert (span.attributes["loom.request_bytes"], span.attributes["loom.response_bytes"]) == \
             (len(request.SerializeToString()), len(answer.SerializeToString()))
-        assert span.attributes["loom.compute_seconds"] == answer.compute_duration.ToTimedelta().total_seconds()
+        assert span.attributes["loom.compute_seconds"] == pytest.approx(2.123456789, abs=1e-12)  # 2 s 123456789 ns
         with _telemetry.TRACER.start_span("loom.evaluate form", kind="client"), \
                 pytest.raises(InvalidReply, match=rf"^form: its answer to EvaluateModel is not .* at 127\.0\.0\.1:{port}$"):
             client._call("EvaluateModel", request, 10)
