@@ -468,7 +468,7 @@ def test_the_request_is_what_the_sdk_made_of_the_same_spans(monkeypatch):
     tracer.shutdown()
 
 
-def test_cached_attribute_values_encode_as_uncached_ones_do(caplog):
+def test_cached_attribute_values_encode_as_uncached_ones_do(caplog, monkeypatch):
     """Values equal in Python but not in OTLP (True, 1, 1.0; 0.0 and -0.0), long strings, more values than the
     cache holds, and values the SDK cannot encode (left out with a log line, the rest kept) — twice each, so the
     second pass is read from the cache."""
@@ -499,8 +499,9 @@ def test_cached_attribute_values_encode_as_uncached_ones_do(caplog):
         {"v": float("nan")}, {"": 1.5, "w": 2.5}, {"\ud800": 1.5, "w": 2.5})]
     for span in odd:
         span.end_ns = span.start_ns + 1
-    with caplog.at_level(logging.ERROR):
-        assert tracer.encoder.serialized(odd) == encode_spans([tracer._readable(r) for r in odd]).SerializeToString()
+    # (the SDK's log line would carry the lone surrogate, which pytest-xdist cannot send back from its worker)
+    monkeypatch.setattr(logging.getLogger("opentelemetry.exporter.otlp.proto.common._internal"), "disabled", True)
+    assert tracer.encoder.serialized(odd) == encode_spans([tracer._readable(r) for r in odd]).SerializeToString()
     assert [attributes(s.attributes) for s in tracer.encoder.request(odd).resource_spans[0].scope_spans[0].spans][1:] \
         == [{"": 1.5, "w": 2.5}, {"w": 2.5}]  # an empty key is kept, one that will not encode left out
 
