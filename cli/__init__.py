@@ -665,10 +665,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from loom import _telemetry
 
     try:
-        try:
-            _telemetry.configure("loom-cli")  # only if the OTEL_* variables ask for traces: `loom set` is the root
-        except ValueError as exc:  # a tracing variable that is not what it may be: it names itself
-            raise LoomError(f"tracing: {exc}") from None
+        _telemetry.configure("loom-cli")  # only if the OTEL_* variables ask for traces: `loom set` is then the root
         return int(args.func(args) or 0)
     except LoomError as exc:
         _report(args, exc)

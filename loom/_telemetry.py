@@ -53,6 +53,8 @@ from collections import deque
 from collections.abc import Iterable, Mapping
 from typing import Any, NamedTuple
 
+from loom._exceptions import LoomError
+
 log = logging.getLogger("loom.telemetry")
 
 #: The tracer when tracing is on, else None.  Read it at the point of use (``_telemetry.TRACER``).
@@ -240,17 +242,20 @@ class _Carried:
     @property
     def trace_id(self) -> int:
         """The caller's trace (0 when it sent none)."""
-        return self.parent.trace_id if self.parent is not None else 0
+        parent = self.parent
+        return parent.trace_id if parent is not None else 0
 
     @property
     def span_id(self) -> int:
         """The caller's span (0 when it sent none)."""
-        return self.parent.span_id if self.parent is not None else 0
+        parent = self.parent
+        return parent.span_id if parent is not None else 0
 
     @property
     def sampled(self) -> bool:
         """Whether the caller's span is sampled (its children are, by the default sampler)."""
-        return self.parent is not None and self.parent.sampled
+        parent = self.parent
+        return parent is not None and parent.sampled
 
     def set_attribute(self, key: str, value: Any) -> None:
         """Nothing: there is no span of this call to record it on."""
@@ -538,13 +543,17 @@ def configure(service_name: str, *, exporter: Any = None, simple: bool = False) 
 
     Returns whether tracing is on.  ``simple``: export each span as it ends instead of in batches.
     Calling it again replaces the tracer (the previous one is shut down, exporting what it holds).
+    A variable that is not what it may be is a :class:`LoomError` naming it and its value.
     """
     global TRACER
     if exporter is None and not wanted():
         return False
-    if exporter is None:
-        exporter = _exporter_from_env()
-    tracer = Tracer(service_name, exporter, simple=simple)
+    try:
+        if exporter is None:
+            exporter = _exporter_from_env()
+        tracer = Tracer(service_name, exporter, simple=simple)
+    except ValueError as exc:  # an OTEL_* or LOOM_TRACE_* variable: the message names it
+        raise LoomError(f"tracing: {exc}") from None
     if TRACER is not None:
         TRACER.shutdown()
     else:

@@ -516,11 +516,7 @@ def configure_logging(level: str) -> None:
 def observe(args: argparse.Namespace, service: str) -> int:
     """Tracing if the ``OTEL_*`` variables ask for it (service name ``service``) and metrics if
     ``--metrics-port`` says; the metrics port bound (0 when none), also written to the port file + .metrics."""
-    try:
-        on = _telemetry.configure(service)
-    except ValueError as exc:  # an OTEL_* or LOOM_TRACE_* variable that is not what it may be: it names itself
-        raise LoomError(f"tracing: {exc}") from None
-    if on:
+    if _telemetry.configure(service):
         log.info("tracing on: %s exports OTLP spans", service)
     if args.metrics_port < 0:
         return 0
