@@ -11,6 +11,7 @@ and the fuzzed session's log exactly as before.  ``LOOM_FUZZ_REQUESTS`` (default
 from __future__ import annotations
 
 import collections
+import functools
 import os
 import random
 import subprocess
@@ -410,23 +411,57 @@ def call(target: Target, request: Message) -> tuple[grpc.StatusCode, grpc.RpcErr
         return exc.code(), exc, None
 
 
+class Tail:
+    """The length of an append-only list, read on from where the last read ended.
+
+    A page token names the same place in every later read, so the walk keeps the token of the last item it saw and
+    asks for one item from there: a read costs one call, plus one for each item added since.  (Reading each whole
+    list at every check made the checks grow with the logs, the fuzzer quadratic in its requests.)
+    """
+
+    def __init__(self, method: Any, request: Callable[..., Message], items: str) -> None:
+        self.method, self.request, self.items = method, request, items
+        self.token, self.before = "", 0  # the token of item ``before`` ("" for item 0)
+
+    def ask(self) -> grpc.Future:
+        return self.method.future(self.request(page_size=1, page_token=self.token), timeout=DEADLINE)
+
+    def length(self, asked: grpc.Future) -> int:
+        while (reply := asked.result()).next_page_token:
+            self.token, self.before = reply.next_page_token, self.before + 1
+            asked = self.ask()
+        return self.before + len(getattr(reply, self.items))
+
+
 class State:
-    """What a refused request must leave alone: the solver's head and values, the sessions and their logs."""
+    """What a refused request must leave alone: the solver's head and values; how many sessions there are, the
+    head and generations of each the fuzzer names (the first ones started, ``pools.sessions``; no request names
+    another) and the length of their logs."""
 
     def __init__(self, solver: grpc.Channel, evo: grpc.Channel, pools: Pools) -> None:
         self.solver = solver_pb2_grpc.SolverServiceStub(solver)
         self.evo = evolution_pb2_grpc.EvolutionServiceStub(evo)
         self.pools = pools
+        self.sessions = Tail(self.evo.ListSessions, epb.ListSessionsRequest, "sessions")
+        self.logs: dict[str, Tail] = {}
 
-    def solver_state(self) -> bytes:
-        return self.solver.GetValues(solver_pb2.GetValuesRequest(), timeout=DEADLINE).SerializeToString(
-            deterministic=True)
-
-    def evolution_state(self) -> tuple:
-        sessions = self.evo.ListSessions(epb.ListSessionsRequest(page_size=1000), timeout=DEADLINE).sessions
-        logs = tuple(len(self.evo.ListOperations(epb.ListOperationsRequest(session_id=sid, page_size=1000),
-                                                 timeout=DEADLINE).operations) for sid in self.pools.sessions)
-        return tuple((s.session_id, s.head_generation, s.generation_count) for s in sessions), logs
+    def now(self, evolution: bool = True) -> tuple[bytes, tuple | None]:
+        """The solver's state, and the sessions' if asked: the questions asked at once (a round trip is most of
+        each one's cost, and the services answer side by side)."""
+        values = self.solver.GetValues.future(solver_pb2.GetValuesRequest(), timeout=DEADLINE)
+        if not evolution:
+            return values.result().SerializeToString(deterministic=True), None
+        pool = self.pools.sessions
+        for sid in pool:
+            if sid not in self.logs:
+                self.logs[sid] = Tail(self.evo.ListOperations,
+                                      functools.partial(epb.ListOperationsRequest, session_id=sid), "operations")
+        named = self.evo.ListSessions.future(epb.ListSessionsRequest(page_size=len(pool)), timeout=DEADLINE)
+        count, logs = self.sessions.ask(), [self.logs[sid].ask() for sid in pool]
+        return values.result().SerializeToString(deterministic=True), (
+            (self.sessions.length(count), tuple((s.session_id, s.head_generation, s.generation_count)
+                                                for s in named.result().sessions)),  # oldest first: the pool
+            tuple(self.logs[sid].length(asked) for sid, asked in zip(pool, logs, strict=True)))
 
 
 def test_no_request_crashes_hangs_answers_unknown_or_changes_state_when_refused(up, evolution, tmp_path):
@@ -449,8 +484,9 @@ def test_no_request_crashes_hangs_answers_unknown_or_changes_state_when_refused(
     weights = [t.weight for t in ts]
     codes: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
     slowest: dict[str, float] = collections.defaultdict(float)
+    spent: dict[str, float] = collections.defaultdict(float)
     failures: list[str] = []
-    solver_before, evo_before = state.solver_state(), state.evolution_state()
+    solver_before, evo_before = state.now()
     started = time.monotonic()
     for i in range(REQUESTS):
         target = rng.choices(ts, weights)[0]
@@ -466,6 +502,7 @@ def test_no_request_crashes_hangs_answers_unknown_or_changes_state_when_refused(
         key = f"{target.service}.{target.name}"
         codes[key][code.name] += 1
         slowest[key] = max(slowest[key], elapsed)
+        spent[key] += elapsed
         where = f"#{i} {key}({str(request)[:300]!r})"
         if code == C.DEADLINE_EXCEEDED and target.name == "WatchRevisions":
             pass
@@ -482,24 +519,36 @@ def test_no_request_crashes_hangs_answers_unknown_or_changes_state_when_refused(
             pools.tokens.append(reply.next_page_token)
         if not target.changes and target.service != "model":
             continue
-        solver_now = state.solver_state()
+        t0 = time.monotonic()
+        solver_now, evo_now = state.now(evolution=target.service == "evolution")
         if code != C.OK and solver_now != solver_before:
             failures.append(f"{where}: refused with {code.name}, but the solver's state changed")
         solver_before = solver_now
-        if target.service == "evolution":
-            evo_now = state.evolution_state()
+        if evo_now is not None:
             if code != C.OK and (evo_now[0] != evo_before[0] or evo_now[1][:len(evo_before[1])] != evo_before[1]):
                 failures.append(f"{where}: refused with {code.name}, but the sessions changed")
             evo_before = evo_now
+        spent["(the state checks)"] += time.monotonic() - t0
     seconds = time.monotonic() - started
+    # The walks' lengths against the whole lists, read at once.
+    stub = evolution_pb2_grpc.EvolutionServiceStub(channels[2])
+    everything = stub.ListSessions(epb.ListSessionsRequest(page_size=1000), timeout=DEADLINE)
+    logs = [stub.ListOperations(epb.ListOperationsRequest(session_id=sid, page_size=1000), timeout=DEADLINE)
+            for sid in pools.sessions]
+    assert not everything.next_page_token and not any(log.next_page_token for log in logs)
+    assert state.now()[1] == ((len(everything.sessions), tuple(
+        (s.session_id, s.head_generation, s.generation_count) for s in everything.sessions[:len(pools.sessions)])),
+        tuple(len(log.operations) for log in logs))
     for channel in channels:
         channel.close()
     print(f"\n{REQUESTS} requests in {seconds:.1f} s ({REQUESTS / seconds:.0f} per second), seed {SEED}")
     names = sorted({c for counter in codes.values() for c in counter})
-    print(f"{'RPC':40} {'requests':>8} " + " ".join(f"{n:>19}" for n in names) + "   slowest")
+    print(f"{'RPC':40} {'requests':>8} " + " ".join(f"{n:>19}" for n in names) + "   slowest    in all")
     for key in sorted(codes):
         print(f"{key:40} {sum(codes[key].values()):8} " + " ".join(f"{codes[key][n]:19}" for n in names)
-              + f"   {slowest[key]:.3f} s")
+              + f"   {slowest[key]:.3f} s {spent[key]:7.1f} s")
+    print(f"{'(the state checks)':40} {'':8} " + " ".join(f"{'':19}" for _ in names)
+          + f"   {'':7} {spent['(the state checks)']:7.1f} s")
     assert {t.name for t in ts} == {k.split(".", 1)[1] for k in codes}, "an RPC was never fuzzed"
     assert not failures, f"{len(failures)} failures:\n" + "\n".join(failures[:30])
 
