@@ -464,6 +464,9 @@ class State:
             tuple(self.logs[sid].length(asked) for sid, asked in zip(pool, logs, strict=True)))
 
 
+# Each request has its DEADLINE; the whole run is ten thousand of them (about three minutes on two cores), so its
+# bound is the run's own, scaled with LOOM_FUZZ_REQUESTS, not pytest's 300 s for one test.
+@pytest.mark.timeout(max(300, REQUESTS * 0.06))
 def test_no_request_crashes_hangs_answers_unknown_or_changes_state_when_refused(up, evolution, tmp_path):
     run = up(PROJECT)
     service = evolution(run.solver)
