@@ -41,6 +41,7 @@ from collections.abc import Callable, Sequence
 from concurrent import futures
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Generic, TypeVar
 
 import grpc
 from grpc_health.v1 import _async as health_async
@@ -54,6 +55,7 @@ from loom.access import TOKENS, TokenStore
 from loom.client import CHANNEL_OPTIONS
 from loom.credentials import Credentials
 
+from . import _metrics
 from ._auth import AsyncGuard, Authorize, Guard
 
 #: Seconds in-flight calls get to finish after SIGTERM.
@@ -66,6 +68,7 @@ DEFAULT_WORKERS = 16
 STOP_MARGIN = 10.0
 
 log = logging.getLogger("loom.server")
+T = TypeVar("T")
 
 
 def env_default(name: str, default: str) -> str:
@@ -182,19 +185,23 @@ def check_exposure(host: str, security: ServerSecurity | None, insecure: bool) -
                         "(`loom certs issue NAME`), or --insecure to serve plaintext to anyone who reaches it")
 
 
-class _Reloading:
-    """Server certificates read again when their files change (or on SIGHUP): rotation without a restart.
+class Reloading(Generic[T]):
+    """What a port makes of its certificate files, made again when they change (or on SIGHUP): rotation without a
+    restart.
 
-    gRPC asks :meth:`fetch` at every new TLS handshake; an answer of None keeps the
-    configuration it has.  A file caught half-written is tried again at the next handshake.
+    The port asks :meth:`fetch` at every new TLS handshake; an answer of None keeps what it has.  A file caught
+    half-written (or a key beside a certificate not its own, for the moment between ``loom certs issue``'s two
+    writes) is tried again at the next handshake.  Ports: gRPC's (``load`` makes its configuration) and the
+    metrics port's (an ``ssl.SSLContext``).
     """
 
-    def __init__(self, security: ServerSecurity) -> None:
-        self.security = security
-        self.files = [Path(security.cert), Path(security.key), Path(security.ca)]
+    def __init__(self, cert: str, key: str, ca: str, load: Callable[[Path, Path, Path], T]) -> None:
+        self.files = (Path(cert), Path(key), Path(ca))
+        self.load = load
         self.forced = threading.Event()
+        self._lock = threading.Lock()
         self._stamps = self._stat()
-        self.initial = self._load()
+        self.initial = load(*self.files)
 
     def _stat(self) -> list[tuple[int, int]]:
         out = []
@@ -206,23 +213,25 @@ class _Reloading:
                 out.append((0, 0))
         return out
 
-    def _load(self) -> grpc.ServerCertificateConfiguration:
-        cert, key, ca = (f.read_bytes() for f in self.files)
-        return grpc.ssl_server_certificate_configuration([(key, cert)], root_certificates=ca)
-
-    def fetch(self) -> grpc.ServerCertificateConfiguration | None:
+    def fetch(self) -> T | None:
         stamps = self._stat()
-        if stamps == self._stamps and not self.forced.is_set():
-            return None
-        try:
-            config = self._load()
-        except OSError as exc:
-            log.warning("certificates not reloaded: %s", exc)
-            return None
-        self._stamps = stamps
-        self.forced.clear()
-        log.info("certificates reloaded from %s", self.security.cert)
-        return config
+        with self._lock:
+            if stamps == self._stamps and not self.forced.is_set():
+                return None
+            try:
+                made = self.load(*self.files)
+            except (OSError, ValueError) as exc:  # ssl.SSLError is an OSError
+                log.warning("certificates not reloaded: %s", exc)
+                return None
+            self._stamps = stamps
+            self.forced.clear()
+        log.info("certificates reloaded from %s", self.files[0])
+        return made
+
+
+def _grpc_configuration(cert: Path, key: Path, ca: Path) -> grpc.ServerCertificateConfiguration:
+    return grpc.ssl_server_certificate_configuration([(key.read_bytes(), cert.read_bytes())],
+                                                     root_certificates=ca.read_bytes())
 
 
 class _EventLoop:
@@ -273,7 +282,7 @@ class Served:
     health_port: int = 0
     token_port: int = 0
     #: One per TLS port: each of gRPC's credentials keeps the configuration it last fetched.
-    reloading: list[_Reloading] = field(default_factory=list, repr=False)
+    reloading: list[Reloading] = field(default_factory=list, repr=False)
     #: Called when the server starts to stop, before in-flight calls get their grace (end long-lived streams).
     stopping: list[Callable[[], None]] = field(default_factory=list, repr=False)
     #: An asynchronous server's event loop and the pool of its sync handlers.
@@ -350,7 +359,7 @@ def create_server(
         health_servicer.set(name, health_pb2.HealthCheckResponse.SERVING)
     health_servicer.set("", health_pb2.HealthCheckResponse.SERVING)
     enable_reflection([*names, health.SERVICE_NAME], server)
-    reloading: list[_Reloading] = []
+    reloading: list[Reloading] = []
 
     def bind(where: str, *, client_certificates: bool | None = None) -> int:
         """Listen on ``where``: plaintext if ``client_certificates`` is None, else TLS requiring them or not."""
@@ -359,7 +368,7 @@ def create_server(
                 port = server.add_insecure_port(where)
             else:
                 assert security is not None
-                reloading.append(r := _Reloading(security))
+                reloading.append(r := Reloading(security.cert, security.key, security.ca, _grpc_configuration))
                 port = server.add_secure_port(where, grpc.dynamic_ssl_server_credentials(
                     r.initial, r.fetch, require_client_authentication=client_certificates))
         except RuntimeError:  # gRPC's "Failed to bind to address": the port is taken (no SO_REUSEPORT)
@@ -463,6 +472,7 @@ def serve_until_signalled(
 
     def _reload(_signum, _frame) -> None:  # noqa: ANN001
         served.reload()
+        _metrics.reload()
         log.info("SIGHUP: certificates are read again at the next connection")
 
     signal.signal(signal.SIGTERM, _stop)
@@ -520,8 +530,6 @@ def observe(args: argparse.Namespace, service: str) -> int:
         log.info("tracing on: %s exports OTLP spans", service)
     if args.metrics_port < 0:
         return 0
-    from . import _metrics
-
     tls = bool(args.tls_cert and args.tls_key and args.tls_ca)
     try:
         port = _metrics.start(args.metrics_port, args.host, **(
