@@ -10,7 +10,7 @@ prometheus_client makes the page (``make_wsgi_app``); the server around it is th
 prometheus_client's own ``start_http_server``: that one makes the TLS handshake on the thread that accepts
 connections, so one connection that never speaks holds the port for every scraper, and it reads its
 certificate once.  Here each connection has a thread of its own, the handshake included, and
-:data:`CONNECTION_TIMEOUT` on every read and write.  What each server records:
+:data:`._metrics_http.CONNECTION_TIMEOUT` on every read and write.  What each server records:
 
 - the solver: ``loom_propagations_total{outcome}`` (committed, unchanged, dry_run),
   ``loom_propagation_failures_total{reason}`` (the error's reason, e.g. MODEL_FAILED, LOOP_NOT_CONVERGED),
@@ -22,24 +22,10 @@ certificate once.  Here each connection has a thread of its own, the handshake i
 
 from __future__ import annotations
 
-import logging
-import socket
-import ssl
-import threading
-from pathlib import Path
-from socketserver import ThreadingMixIn
 from typing import Any
-from wsgiref.simple_server import WSGIRequestHandler, WSGIServer, make_server
 
 #: The metrics when the server exports them, else None.
 ON: Any = None
-#: Seconds a connection to the metrics port may keep it waiting at each step: the handshake, the request,
-#: each write.  A scrape takes milliseconds; Prometheus's own timeout is 10 s.
-CONNECTION_TIMEOUT = 10.0
-
-log = logging.getLogger("loom.metrics")
-#: The port's certificates when it serves TLS (SIGHUP: read them again at the next connection).
-_TLS: Any = None
 
 #: Seconds: from a cached sub-millisecond model to a CAD rebuild.
 BUCKETS = (0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0)
@@ -99,80 +85,11 @@ def start(port: int, host: str = "", *, cert: str = "", key: str = "", ca: str =
 
     With ``cert``, ``key`` and ``ca``: HTTPS, and a client certificate of ``ca`` required; the files are read
     again when they change.  OSError if the port cannot be bound or the certificates not read."""
-    global ON, _TLS
+    global ON
     from prometheus_client import make_wsgi_app
 
-    from ._server import Reloading
+    from ._metrics_http import serve
 
     if ON is None:
         ON = Metrics()
-    tls = Reloading(cert, key, ca, _context) if cert else None
-    infos = socket.getaddrinfo(host or "127.0.0.1", port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
-    family, address = infos[0][0], infos[0][4][0]
-    server = make_server(address, port, make_wsgi_app(ON.registry),
-                         server_class=type("_Bound", (_Server,), {"address_family": family}),
-                         handler_class=_Quiet)
-    server.tls = _Contexts(tls) if tls is not None else None
-    threading.Thread(target=server.serve_forever, name="loom-metrics", daemon=True).start()
-    _TLS = tls
-    return server.server_port
-
-
-def reload() -> None:
-    """Read the certificates again at the next connection (SIGHUP)."""
-    if _TLS is not None:
-        _TLS.forced.set()
-
-
-def _context(cert: Path, key: Path, ca: Path) -> ssl.SSLContext:
-    context = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH, cafile=str(ca))
-    context.verify_mode = ssl.CERT_REQUIRED
-    context.load_cert_chain(str(cert), str(key))
-    return context
-
-
-class _Contexts:
-    """The TLS context of the next connection: the one last made from the files."""
-
-    def __init__(self, reloading: Any) -> None:
-        self.reloading = reloading
-        self.current: ssl.SSLContext = reloading.initial
-
-    def next(self) -> ssl.SSLContext:
-        made = self.reloading.fetch()
-        if made is not None:
-            self.current = made
-        return self.current
-
-
-class _Server(ThreadingMixIn, WSGIServer):
-    """A thread per connection; with TLS, the handshake made on that thread, under the connection's timeout."""
-
-    daemon_threads = True
-    tls: _Contexts | None = None
-
-    def finish_request(self, request: socket.socket, client_address: Any) -> None:
-        request.settimeout(CONNECTION_TIMEOUT)
-        if self.tls is None:
-            super().finish_request(request, client_address)
-            return
-        try:
-            secured = self.tls.next().wrap_socket(request, server_side=True)
-        except OSError as exc:  # no certificate of the CA, plain HTTP, silence past the timeout (SSLError too)
-            log.debug("metrics: a connection from %s refused: %s", client_address[0], exc)
-            return
-        try:
-            super().finish_request(secured, client_address)
-        finally:
-            try:
-                secured.shutdown(socket.SHUT_WR)
-            except OSError:
-                pass
-            secured.close()
-
-
-class _Quiet(WSGIRequestHandler):
-    timeout = None  # the socket's own, set by _Server.finish_request
-
-    def log_message(self, format: str, *args: Any) -> None:  # noqa: A002 - a scrape is not news
-        pass
+    return serve(make_wsgi_app(ON.registry), port, host, cert=cert, key=key, ca=ca)

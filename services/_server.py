@@ -37,11 +37,12 @@ import select
 import signal
 import sys
 import threading
+import weakref
 from collections.abc import Callable, Sequence
 from concurrent import futures
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Generic, TypeVar
+from typing import ClassVar, Generic, TypeVar
 
 import grpc
 from grpc_health.v1 import _async as health_async
@@ -55,7 +56,6 @@ from loom.access import TOKENS, TokenStore
 from loom.client import CHANNEL_OPTIONS
 from loom.credentials import Credentials
 
-from . import _metrics
 from ._auth import AsyncGuard, Authorize, Guard
 
 #: Seconds in-flight calls get to finish after SIGTERM.
@@ -192,8 +192,11 @@ class Reloading(Generic[T]):
     The port asks :meth:`fetch` at every new TLS handshake; an answer of None keeps what it has.  A file caught
     half-written (or a key beside a certificate not its own, for the moment between ``loom certs issue``'s two
     writes) is tried again at the next handshake.  Ports: gRPC's (``load`` makes its configuration) and the
-    metrics port's (an ``ssl.SSLContext``).
+    metrics port's (an ``ssl.SSLContext``, :meth:`current`).
     """
+
+    #: Every port's, for SIGHUP (:meth:`reload_all`).
+    _every: ClassVar[weakref.WeakSet[Reloading]] = weakref.WeakSet()
 
     def __init__(self, cert: str, key: str, ca: str, load: Callable[[Path, Path, Path], T]) -> None:
         self.files = (Path(cert), Path(key), Path(ca))
@@ -201,7 +204,14 @@ class Reloading(Generic[T]):
         self.forced = threading.Event()
         self._lock = threading.Lock()
         self._stamps = self._stat()
-        self.initial = load(*self.files)
+        self.initial = self.latest = load(*self.files)
+        Reloading._every.add(self)
+
+    @classmethod
+    def reload_all(cls) -> None:
+        """Read every port's certificates again at its next connection (SIGHUP)."""
+        for r in list(cls._every):
+            r.forced.set()
 
     def _stat(self) -> list[tuple[int, int]]:
         out = []
@@ -225,8 +235,14 @@ class Reloading(Generic[T]):
                 return None
             self._stamps = stamps
             self.forced.clear()
+            self.latest = made
         log.info("certificates reloaded from %s", self.files[0])
         return made
+
+    def current(self) -> T:
+        """What the files make now: :meth:`fetch`'s new answer, else the last one made."""
+        self.fetch()
+        return self.latest
 
 
 def _grpc_configuration(cert: Path, key: Path, ca: Path) -> grpc.ServerCertificateConfiguration:
@@ -288,11 +304,6 @@ class Served:
     #: An asynchronous server's event loop and the pool of its sync handlers.
     loop: _EventLoop | None = field(default=None, repr=False)
     pool: futures.ThreadPoolExecutor | None = field(default=None, repr=False)
-
-    def reload(self) -> None:
-        """Read the certificates again at the next connection to each port."""
-        for r in self.reloading:
-            r.forced.set()
 
     def start(self) -> None:
         if self.loop is not None:
@@ -471,8 +482,7 @@ def serve_until_signalled(
         stopped.set()
 
     def _reload(_signum, _frame) -> None:  # noqa: ANN001
-        served.reload()
-        _metrics.reload()
+        Reloading.reload_all()  # the gRPC ports' and the metrics port's
         log.info("SIGHUP: certificates are read again at the next connection")
 
     signal.signal(signal.SIGTERM, _stop)
@@ -530,6 +540,8 @@ def observe(args: argparse.Namespace, service: str) -> int:
         log.info("tracing on: %s exports OTLP spans", service)
     if args.metrics_port < 0:
         return 0
+    from . import _metrics
+
     tls = bool(args.tls_cert and args.tls_key and args.tls_ca)
     try:
         port = _metrics.start(args.metrics_port, args.host, **(

@@ -16,7 +16,8 @@ import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
 from loom import pki
-from loom.services import _metrics
+from loom.services import _metrics, _metrics_http
+from loom.services._server import Reloading
 
 
 @pytest.fixture
@@ -72,7 +73,7 @@ def _der(path: Path) -> bytes:
 @pytest.mark.parametrize("secured", [True, False], ids=["mutual TLS", "plain HTTP"])
 def test_a_connection_that_never_speaks_holds_no_scrape_and_is_closed_at_the_timeout(
         ca: Path, secured: bool, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(_metrics, "CONNECTION_TIMEOUT", 0.5)
+    monkeypatch.setattr(_metrics_http, "CONNECTION_TIMEOUT", 0.5)
     port = _start_tls(ca) if secured else _metrics.start(0, "127.0.0.1")
     context = _scraper(ca) if secured else None
     with socket.create_connection(("127.0.0.1", port), timeout=30) as silent:
@@ -122,8 +123,8 @@ def test_a_renewed_certificate_is_served_at_the_next_connection_and_a_broken_one
 
 
 def test_sighup_reads_the_files_again_when_their_stamps_did_not_change(ca: Path) -> None:
-    """A rewrite can keep a file's size and time to the nanosecond (a copy with ``cp -p``): SIGHUP's reload() then
-    makes the port read them anyway."""
+    """A rewrite can keep a file's size and time to the nanosecond (a copy with ``cp -p``): SIGHUP's
+    ``Reloading.reload_all()`` then makes the port read them anyway."""
     files = pki.paths(ca, "solver")
     for f in (files.cert, files.key):  # room for the renewed files to take the same sizes
         f.write_bytes(f.read_bytes() + b"\n" * 200)
@@ -137,5 +138,5 @@ def test_sighup_reads_the_files_again_when_their_stamps_did_not_change(ca: Path)
         os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))
         assert (f.stat().st_size, f.stat().st_mtime_ns) == (st.st_size, st.st_mtime_ns)
     assert _served_by(port, ca) == old  # nothing the port could see
-    _metrics.reload()
+    Reloading.reload_all()
     assert _served_by(port, ca) == _der(files.cert) != old
