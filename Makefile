@@ -142,7 +142,7 @@ lint: setup tools $(GOOGLE_RPC)/status.proto
 	$(TOOLS)/buf build --exclude-source-info -o $(CURDIR)/.tools/contract.json
 	$(TOOLS)/buf breaking $(CURDIR)/.tools/contract.json --against $(RELEASED) --exclude-imports
 	$(BIN)/ruff check .
-	$(BIN)/python scripts/lint_imports.py
+	$(BIN)/lint-imports
 
 contract-release: tools $(GOOGLE_RPC)/status.proto
 	$(TOOLS)/buf build --exclude-source-info -o $(RELEASED)

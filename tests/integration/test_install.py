@@ -80,7 +80,7 @@ def copy_tree(into: Path) -> Path:
             skipped.add("v1")
         return skipped
 
-    shutil.copytree(ROOT, into, ignore=ignore)
+    shutil.copytree(ROOT, into, ignore=ignore, symlinks=True)  # loom/cli etc. stay links, as in a clone
     return into
 
 

@@ -1,4 +1,4 @@
-"""The import contracts of pyproject.toml cover every module of core (scripts/lint_imports.py checks them)."""
+"""The import contracts of pyproject.toml cover every module of core (`lint-imports` checks them)."""
 
 from __future__ import annotations
 
@@ -31,6 +31,17 @@ def test_the_layers_name_every_mapped_folder():
     mapped = {p for p in config["tool"]["setuptools"]["package-dir"] if p != "loom"}
     layers = next(c for c in _contracts().values() if c["type"] == "layers")["layers"]
     assert {m.strip() for layer in layers for m in layer.split("|")} == mapped
+
+
+def test_each_mapped_folder_is_linked_under_loom_so_a_bare_lint_imports_sees_the_installed_layout():
+    """grimp reads the one folder ``loom`` is found in; from the project's root that is the source ``loom/``."""
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    for package, folder in config["tool"]["setuptools"]["package-dir"].items():
+        if package == "loom":
+            continue
+        link = ROOT.joinpath(*package.split("."))
+        assert link.is_symlink() and link.resolve() == (ROOT / folder).resolve(), f"{link} -> {ROOT / folder}"
+        assert not link.readlink().is_absolute(), f"{link}: a relative link, to hold in any clone"
 
 
 def test_every_generated_package_installs():
